@@ -1,0 +1,1 @@
+"""Command modules: each defines NAME, HELP, add_arguments(parser) and run(args) -> exit code."""

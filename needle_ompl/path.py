@@ -1,0 +1,217 @@
+"""NeedlePath: a start frame plus constant-curvature segments, base -> tip; JSON files.
+
+Path file (``format: needle-ompl/path``, version 1; plan files are read the same way)::
+
+    {"format": "needle-ompl/path", "version": 1,
+     "start": {"position": [x, y, z], "direction": [dx, dy, dz],
+               "rotation": [[...], [...], [...]]},          # optional, see below
+     "segments": [{"length": mm, "curvature": 1/mm, "bend_angle": rad}, ...]}
+
+``start`` is optional (default: origin, insertion along +z, bend reference +x). It may give
+``rotation`` (3x3, columns = frame x, y, z axes), or ``direction`` (z axis) with an optional
+``x_axis``. Segments run base to tip; ``bend_angle`` is measured in the frame at the start of
+the segment (see :mod:`needle_ompl.geometry`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import arc_apply, arc_points, frame_from_direction
+from .validate import mapping, number, require, vector
+
+PATH_FORMAT = "needle-ompl/path"
+PLAN_FORMAT = "needle-ompl/plan"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Centreline:
+    """Samples of a path: arc length s (mm), points and unit tangents (m, 3), segment index."""
+
+    s: np.ndarray
+    points: np.ndarray
+    tangents: np.ndarray
+    segment: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class NeedlePath:
+    """Start frame (position mm, rotation columns x, y, z) and segments base -> tip."""
+
+    curvature: np.ndarray
+    bend_angle: np.ndarray
+    length: np.ndarray
+    start_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    start_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self) -> None:
+        for name in ("curvature", "bend_angle", "length", "start_position", "start_rotation"):
+            object.__setattr__(self, name, np.array(getattr(self, name), dtype=float))
+
+    @property
+    def n_segments(self) -> int:
+        return int(self.length.size)
+
+    @property
+    def total_length(self) -> float:
+        """Insertion length L (mm)."""
+        return float(self.length.sum())
+
+    @property
+    def boundaries(self) -> np.ndarray:
+        """Arc lengths s_0 = 0, s_1, ..., s_S = L of the segment joins."""
+        return np.concatenate([[0.0], np.cumsum(self.length)])
+
+    def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The frame at every segment boundary, base first, tip last."""
+        out = [(self.start_position, self.start_rotation)]
+        p, R = out[0]
+        for k, phi, ell in zip(self.curvature, self.bend_angle, self.length, strict=True):
+            p, R = arc_apply(p, R, float(k), float(phi), float(ell))
+            out.append((p, R))
+        return out
+
+    def end_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The tip frame (position, rotation) at the end of insertion."""
+        return self.frames()[-1]
+
+    def sample(self, spacing: float = 0.5) -> Centreline:
+        """Centreline at arc-length steps of at most ``spacing`` (mm), joins included."""
+        if not spacing > 0:
+            raise ValueError("spacing must be positive")
+        frames = self.frames()
+        s_all, pts, tans, segs = [], [], [], []
+        base = 0.0
+        for i, (k, phi, ell) in enumerate(zip(self.curvature, self.bend_angle, self.length,
+                                               strict=True)):
+            count = max(1, int(math.ceil(ell / spacing)))
+            u = np.linspace(0.0, ell, count + 1)[:-1] if i < self.n_segments - 1 else \
+                np.linspace(0.0, ell, count + 1)
+            p, R = frames[i]
+            P, T = arc_points(p, R, float(k), float(phi), u)
+            s_all.append(base + u)
+            pts.append(P)
+            tans.append(T)
+            segs.append(np.full(u.size, i))
+            base += float(ell)
+        if not s_all:
+            p, R = frames[0]
+            return Centreline(np.zeros(1), p[None, :], R[:, 2][None, :], np.zeros(1, int))
+        return Centreline(np.concatenate(s_all), np.vstack(pts), np.vstack(tans),
+                          np.concatenate(segs))
+
+    def reversed_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(curvature, bend_angle, length) tip -> base, as a backward search builds them."""
+        return self.curvature[::-1], self.bend_angle[::-1], self.length[::-1]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The path-file form."""
+        return {
+            "format": PATH_FORMAT,
+            "version": FORMAT_VERSION,
+            "start": {
+                "position": self.start_position.tolist(),
+                "direction": self.start_rotation[:, 2].tolist(),
+                "rotation": self.start_rotation.tolist(),
+            },
+            "segments": [
+                {"length": float(ell), "curvature": float(k), "bend_angle": float(phi)}
+                for k, phi, ell in zip(self.curvature, self.bend_angle, self.length, strict=True)
+            ],
+        }
+
+
+def from_dict(obj: Any, source: str, kappa_max: float | None = None) -> NeedlePath:
+    """Parse a path (or plan) object; reject bad fields by name.
+
+    Lengths must be >= 0 and curvatures in [0, kappa_max] (when ``kappa_max`` is given).
+    """
+    obj = mapping(source, "", obj)
+    fmt = obj.get("format")
+    if fmt is not None and fmt not in (PATH_FORMAT, PLAN_FORMAT):
+        raise InputError(source, "format", f"expected {PATH_FORMAT!r} or {PLAN_FORMAT!r}, got {fmt!r}")
+    version = obj.get("version", FORMAT_VERSION)
+    if version != FORMAT_VERSION:
+        raise InputError(source, "version", f"unsupported version {version!r} (expected 1)")
+    segments = require(source, obj, "segments")
+    if not isinstance(segments, list) or not segments:
+        raise InputError(source, "segments", "expected a non-empty list of segments")
+    kap, phi, ell = [], [], []
+    for i, seg in enumerate(segments):
+        pre = f"segments[{i}]."
+        seg = mapping(source, f"segments[{i}]", seg)
+        ell.append(number(source, pre + "length", require(source, seg, "length", pre), minimum=0.0))
+        kap.append(number(source, pre + "curvature", require(source, seg, "curvature", pre),
+                          minimum=0.0, maximum=None if kappa_max is None else kappa_max * (1 + 1e-9)))
+        phi.append(number(source, pre + "bend_angle", seg.get("bend_angle", 0.0)))
+    if not sum(ell) > 0.0:
+        raise InputError(source, "segments", "total length must be positive")
+    position, rotation = _start_frame(obj.get("start", obj.get("start_frame")), source)
+    return NeedlePath(np.array(kap), np.array(phi), np.array(ell), position, rotation)
+
+
+def _start_frame(obj: Any, source: str) -> tuple[np.ndarray, np.ndarray]:
+    if obj is None:
+        return np.zeros(3), np.eye(3)
+    obj = mapping(source, "start", obj)
+    position = vector(source, "start.position", obj.get("position", [0.0, 0.0, 0.0]))
+    if "rotation" in obj:
+        rot = obj["rotation"]
+        if not isinstance(rot, list) or len(rot) != 3:
+            raise InputError(source, "start.rotation", "expected a 3x3 matrix")
+        R = np.array([vector(source, f"start.rotation[{i}]", row) for i, row in enumerate(rot)])
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise InputError(source, "start.rotation", "not a rotation matrix")
+        if "direction" in obj:
+            d = vector(source, "start.direction", obj["direction"], nonzero=True)
+            if np.dot(d / np.linalg.norm(d), R[:, 2]) < 1 - 1e-6:
+                raise InputError(source, "start.direction", "disagrees with start.rotation")
+        return position, R
+    d = vector(source, "start.direction", obj.get("direction", [0.0, 0.0, 1.0]), nonzero=True)
+    x = obj.get("x_axis")
+    hint = None if x is None else vector(source, "start.x_axis", x, nonzero=True)
+    try:
+        return position, frame_from_direction(d, hint)
+    except ValueError:
+        raise InputError(source, "start.x_axis", "parallel to start.direction") from None
+
+
+def read_json(path: str | Path) -> Any:
+    """Parse a JSON file; missing, unreadable or malformed files name the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), "", f"cannot read: {exc}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(str(path), "", f"not valid JSON ({exc.msg} at line {exc.lineno})") from None
+
+
+def load(path: str | Path, kappa_max: float | None = None) -> NeedlePath:
+    """Read a path or plan file."""
+    return from_dict(read_json(path), str(path), kappa_max)
+
+
+def write_json_atomic(path: str | Path, obj: Mapping[str, Any] | list) -> None:
+    """Write JSON through a temporary file and rename, so no reader sees a partial file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1) + "\n")
+    tmp.replace(path)
+
+
+def save(path: str | Path, needle_path: NeedlePath) -> None:
+    write_json_atomic(path, needle_path.to_dict())
