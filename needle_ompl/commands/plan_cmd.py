@@ -1,0 +1,74 @@
+"""`needle-ompl plan SCENE`: plan a force- or length-optimal insertion (Algorithm 1 on OMPL)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from .. import planning, plugins
+from .. import scene as scene_mod
+from ..errors import InputError
+from ..path import write_json_atomic
+
+NAME = "plan"
+HELP = "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", help="scene YAML/JSON")
+    parser.add_argument("--cost", choices=("force", "length"), default="force",
+                        help="objective: bottleneck shaft force (default) or insertion length")
+    parser.add_argument("--planner", default="rgrrt",
+                        help="inner planner: rgrrt (default), ompl-rrt, ompl-est, ompl-kpiece")
+    parser.add_argument("--time", type=float, default=10.0, metavar="SECONDS", help="time budget")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--epsilon", type=float, default=1e-4, help="threshold factor: c_max = C/(1+eps)")
+    parser.add_argument("--out", metavar="PLAN.json", help="write the plan here")
+    parser.add_argument("--view", action="store_true", help="open the viewer on the result")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.time) and args.time > 0):
+        raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
+    if not (math.isfinite(args.epsilon) and args.epsilon > 0):
+        raise InputError("--epsilon", "", f"must be positive, got {args.epsilon}")
+    if args.seed < 0:
+        raise InputError("--seed", "", f"must be >= 0, got {args.seed}")
+    if args.planner not in plugins.names("planners"):
+        raise InputError("--planner", "", f"unknown planner {args.planner!r} "
+                         f"(known: {', '.join(plugins.names('planners'))})")
+    scene = scene_mod.load(args.scene)
+    out = Path(args.out) if args.out else None
+    if out is not None and not out.parent.exists():
+        raise InputError("--out", "", f"directory {out.parent} does not exist")
+    live = sys.stderr.isatty()
+
+    def show(entry) -> None:
+        if live:
+            print(f"\r  {entry.time:7.2f} s  best max force {entry.max_force:10.4g} mN/mm  "
+                  f"length {entry.length:8.3f} mm", end="", file=sys.stderr, flush=True)
+
+    result = planning.plan(scene, args.cost, args.planner, args.time, args.seed, args.epsilon, show)
+    if live and result.trace:
+        print(file=sys.stderr)
+    plan = planning.plan_to_dict(result)
+    if out is not None:
+        write_json_atomic(out, plan)
+    iters = result.stats.get("iterations")
+    extra = f", {iters} iterations" if iters is not None else ""
+    if result.solved:
+        print(f"solved {scene.name}: max force {plan['max_force']:.4g} mN/mm, "
+              f"length {plan['length']:.2f} mm, "
+              f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"
+              f"{extra} ({args.planner}, {args.cost}, seed {args.seed}, {args.time:g} s)"
+              + (", interrupted" if result.interrupted else ""))
+    else:
+        print(f"no plan for {scene.name} within {args.time:g} s ({args.planner}, {args.cost}, "
+              f"seed {args.seed}{extra})")
+    if result.solved and args.view:
+        from ..viz.live import view_plans
+
+        view_plans([plan], scene)
+    return 0 if result.solved else 3

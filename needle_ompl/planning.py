@@ -1,0 +1,142 @@
+"""Plan one scene: build the problem, run Algorithm 1 around a planner plugin, make the plan.
+
+Plan file (``format: needle-ompl/plan``, version 1) = a path file (so ``needle-ompl force``
+reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart), ``max_force``
+(bottleneck cost, mN/mm), ``insertion_force`` (mN), ``shear_depth`` (mm or null), ``length``
+(mm), ``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
+per improved solution: ``time``, ``max_force``, ``length``, ``c_max``), ``needle``,
+``force_model``, ``scene`` and ``stats``.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from ompl import base as ob
+from ompl import util as ou
+
+from . import force, plugins
+from .path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
+from .problem import NeedleProblem
+from .scene import Scene
+
+POINT_SPACING = 0.5
+
+
+@dataclass
+class PlanResult:
+    """What one planning run produced."""
+
+    scene: Scene
+    objective: str
+    planner: str
+    seed: int
+    time_budget: float
+    epsilon: float
+    path: NeedlePath | None
+    trace: list[Any] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+    interrupted: bool = False
+
+    @property
+    def solved(self) -> bool:
+        return self.path is not None
+
+
+def ompl_seed(seed: int) -> int:
+    """OMPL refuses seed 0, so OMPL's RNG gets seed + 1."""
+    return int(seed) + 1
+
+
+def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_budget: float = 10.0,
+         seed: int = 0, epsilon: float = 1e-4, on_solution: Callable[[Any], None] | None = None,
+         planner_options: dict[str, Any] | None = None) -> PlanResult:
+    """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
+
+    SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
+    """
+    from .planners.bottleneck import BottleneckPlanner
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    ou.RNG.setSeed(ompl_seed(seed))
+    problem = NeedleProblem(scene, objective)
+    factory = plugins.planner_factory(planner)
+    inner = factory(problem.si, problem, seed=seed, **(planner_options or {}))
+    driver = BottleneckPlanner(problem.si, problem, inner, epsilon, on_solution)
+    problem.ss.setPlanner(driver)
+    stop = {"interrupted": False}
+    t0 = time.perf_counter()
+
+    def handler(signum, frame):  # noqa: ARG001
+        stop["interrupted"] = True
+
+    ptc = ob.PlannerTerminationCondition(
+        lambda: stop["interrupted"] or time.perf_counter() - t0 >= time_budget)
+    previous = signal.signal(signal.SIGINT, handler) if _main_thread() else None
+    try:
+        problem.ss.setup()
+        driver.solve(ptc)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    stats = {"wall_time": time.perf_counter() - t0, "first_solution_time": driver.first_solution_time,
+             "solutions": len(driver.trace)}
+    stats.update(getattr(inner, "stats", {}))
+    return PlanResult(scene, objective, planner, seed, time_budget, epsilon, driver.best_path,
+                      list(driver.trace), stats, stop["interrupted"])
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def plan_to_dict(result: PlanResult) -> dict[str, Any]:
+    """The plan-file form of a result."""
+    s = result.scene
+    out: dict[str, Any] = {"format": PLAN_FORMAT, "version": FORMAT_VERSION}
+    if result.path is not None:
+        body = result.path.to_dict()
+        out["start"] = body["start"]
+        out["segments"] = body["segments"]
+        p = result.path
+        model = s.force_model
+        points = p.sample(POINT_SPACING).points
+        out.update({
+            "points": points.tolist(),
+            "max_force": force.bottleneck_cost(p.curvature, p.length, model),
+            "insertion_force": force.insertion_force(p.curvature, p.length, model),
+            "shear_depth": None if model.f_shear is None
+            else force.shear_depth(p.curvature, p.length, model, model.f_shear),
+            "length": p.total_length,
+        })
+    else:
+        out.update({"segments": [], "points": [], "max_force": None, "insertion_force": None,
+                    "shear_depth": None, "length": None})
+    out.update({
+        "solved": result.solved,
+        "objective": result.objective,
+        "planner": result.planner,
+        "seed": result.seed,
+        "time_budget": result.time_budget,
+        "epsilon": result.epsilon,
+        "interrupted": result.interrupted,
+        "trace": [{"time": e.time, "max_force": e.max_force, "length": e.length,
+                   "c_max": None if math.isinf(e.c_max) else e.c_max} for e in result.trace],
+        "needle": {"kappa_max": s.needle.kappa_max, "diameter": s.needle.diameter,
+                   "clearance": s.needle.clearance, "max_length": s.needle.max_length},
+        "force_model": s.force_model.to_dict(),
+        "scene": {"source": s.source, "name": s.name,
+                  "insertion": s.insertion.tolist(), "target": s.target.tolist(),
+                  "target_direction": s.target_direction.tolist()},
+        "stats": {k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                  for k, v in result.stats.items()},
+    })
+    return out

@@ -1,0 +1,214 @@
+"""NeedleProblem: a Scene plus a cost, as an OMPL ``oc.SimpleSetup`` of the backward search.
+
+OMPL's start state is the target pose (no force track started, cost 0, depth 0); OMPL's goal is
+the insertion site: a state is in the goal region if it lies within the insertion tolerance, or
+if one collision-free backward arc with kappa <= kappa_max (and cost within the threshold)
+reaches the insertion site exactly. Every condition sits in ``distanceGoal``, which is all the
+C++ planners consult. The validity checker enforces bounds, collision, the maximum insertion
+length and cost-to-come <= the current threshold ``c_max`` (:class:`Threshold`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import control as oc
+
+from . import force
+from .collision import SAFETY_MARGIN, CollisionWorld, world_for
+from .geometry import arc_apply, arc_to_point, frame_from_direction
+from .path import NeedlePath
+from .scene import Scene
+from .space import (
+    COST,
+    DEPTH,
+    MAX_CONTROL_STEPS,
+    PROPAGATION_STEP,
+    Tracks,
+    make_control_space,
+    make_propagator,
+    make_state_space,
+    read_state,
+    write_state,
+)
+
+OBJECTIVES = ("force", "length")
+
+
+@dataclass
+class Threshold:
+    """The current cost threshold c_max shared by the validity checker, goal and planners."""
+
+    value: float = math.inf
+
+
+@dataclass(frozen=True)
+class Connection:
+    """The last (most proximal) arc of a plan: from a tree node back to the insertion site."""
+
+    kappa: float
+    phi: float
+    length: float
+    tracks: Tracks
+
+
+class NeedleProblem:
+    """Everything a planner needs, numpy side and OMPL side."""
+
+    def __init__(self, scene: Scene, objective: str = "force") -> None:
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+        self.scene = scene
+        self.objective_name = objective
+        self.length_cost = objective == "length"
+        self.params = scene.force_model
+        self.world: CollisionWorld = world_for(scene.obstacles)
+        self.radius = scene.needle.tube_radius
+        self.threshold = Threshold()
+        self.target_rotation = frame_from_direction(scene.target_direction)
+        self.space = make_state_space(scene.bounds_low, scene.bounds_high)
+        self.cspace = make_control_space(self.space, scene.needle.kappa_max, scene.needle.max_length)
+        self.si = oc.SpaceInformation(self.space, self.cspace)
+        self.si.setStatePropagator(make_propagator(self.params, self.length_cost))
+        self.si.setPropagationStepSize(PROPAGATION_STEP)
+        self.si.setMinMaxControlDuration(1, MAX_CONTROL_STEPS)
+        self.si.setStateValidityChecker(_validity_checker(self))
+        self.space.registerDefaultProjection(ob.SubspaceProjectionEvaluator(self.space, 0))
+        self.si.setup()
+        self.ss = oc.SimpleSetup(self.si)
+        start = self.si.allocState()
+        write_state(start, scene.target, self.target_rotation, Tracks())
+        self.ss.setStartState(start)
+        self.ss.setGoal(InsertionGoal(self.si, self))
+        self.ss.setOptimizationObjective(self.make_objective())
+
+    def make_objective(self) -> ob.OptimizationObjective:
+        from .plugins import cost_class
+
+        return cost_class(self.objective_name)(self.si)
+
+    # -- numpy-side checks shared by every planner ------------------------------------------
+
+    def in_bounds(self, p: np.ndarray) -> bool:
+        return bool(np.all(p >= self.scene.bounds_low) and np.all(p <= self.scene.bounds_high))
+
+    def tracks_after(self, t: Tracks, kappa: float, length: float) -> Tracks:
+        """Tracks after one more proximal segment; cost per the objective."""
+        n_r, n_n, c = force.edge_update((t.n_rot, t.n_norot, 0.0 if self.length_cost else t.cost),
+                                        kappa, length, self.params)
+        return Tracks(n_r, n_n, t.depth + length if self.length_cost else c, t.depth + length)
+
+    def connection(self, p: np.ndarray, R: np.ndarray, t: Tracks) -> Connection | None:
+        """The exact backward arc from (p, R) to the insertion site, if admissible and free."""
+        s = self.scene
+        arc = arc_to_point(p, R, s.insertion, s.needle.kappa_max, backward=True)
+        if arc is None:
+            return None
+        kappa, phi, length = arc
+        if t.depth + length > s.needle.max_length:
+            return None
+        after = self.tracks_after(t, kappa, length)
+        if not after.cost <= self.threshold.value:
+            return None
+        if s.insertion_direction is not None:
+            _, R0 = arc_apply(p, R, kappa, phi, -length)
+            if float(np.dot(R0[:, 2], s.insertion_direction)) < math.cos(s.insertion_max_angle):
+                return None
+        if not self.world.arc_free(p, R, kappa, phi, -length, self.radius):
+            return None
+        return Connection(kappa, phi, length, after)
+
+    # -- conversions ------------------------------------------------------------------------
+
+    def path_from_control(self, path: oc.PathControl) -> NeedlePath:
+        """The forward NeedlePath (base -> tip) of an OMPL solution of this problem.
+
+        States run target -> base; the arc of control i leads from state i back to state i+1,
+        which is the forward segment from state i+1 to state i with the same (kappa, phi).
+        """
+        n = path.getControlCount()
+        kap, phi, ell = [], [], []
+        for i in range(n - 1, -1, -1):
+            c = path.getControl(i)
+            kap.append(min(max(c[0], 0.0), self.scene.needle.kappa_max))
+            phi.append(c[1])
+            ell.append(path.getControlDuration(i))
+        p, R, _ = read_state(path.getState(path.getStateCount() - 1))
+        return NeedlePath(np.array(kap), np.array(phi), np.array(ell), p, R)
+
+    def control_path(self, states: list[tuple[np.ndarray, np.ndarray, Tracks]],
+                     controls: list[tuple[float, float, float]]) -> oc.PathControl:
+        """An OMPL PathControl from numpy states (target first) and the controls between."""
+        path = oc.PathControl(self.si)
+        st = self.si.allocState()
+        write_state(st, *states[0])
+        path.append(st)
+        for (p, R, t), (k, phi, ell) in zip(states[1:], controls, strict=True):
+            st = self.si.allocState()
+            write_state(st, p, R, t)
+            c = self.si.allocControl()
+            c[0], c[1], c[2] = float(k), float(phi), float(ell)
+            path.append(st, c, float(ell))
+        return path
+
+    def finish(self, path: oc.PathControl) -> oc.PathControl:
+        """Append the exact connection arc to an OMPL path that ends in the goal region."""
+        p, R, t = read_state(path.getState(path.getStateCount() - 1))
+        if float(np.linalg.norm(p - self.scene.insertion)) <= 1e-9:
+            return path
+        conn = self.connection(p, R, t)
+        if conn is None:
+            return path
+        out = oc.PathControl(path)
+        st = self.si.allocState()
+        p1, R1 = arc_apply(p, R, conn.kappa, conn.phi, -conn.length)
+        write_state(st, p1, R1, conn.tracks)
+        c = self.si.allocControl()
+        c[0], c[1], c[2] = conn.kappa, conn.phi, conn.length
+        out.append(st, c, conn.length)
+        return out
+
+
+def path_cost_value(path: oc.PathControl) -> float:
+    """Cost-to-come stored in the last state: the bottleneck force or the length so far."""
+    return float(path.getState(path.getStateCount() - 1)[1][COST])
+
+
+def _validity_checker(problem: NeedleProblem):
+    """Bounds, collision (tube radius + margin), max insertion length, cost <= c_max."""
+    low, high = problem.scene.bounds_low, problem.scene.bounds_high
+    world, radius = problem.world, problem.radius + SAFETY_MARGIN
+    max_len, threshold = problem.scene.needle.max_length, problem.threshold
+
+    def is_valid(state) -> bool:
+        se3, rv = state[0], state[1]
+        x, y, z = se3.getX(), se3.getY(), se3.getZ()
+        if not (low[0] <= x <= high[0] and low[1] <= y <= high[1] and low[2] <= z <= high[2]):
+            return False
+        if rv[DEPTH] > max_len or not rv[COST] <= threshold.value:
+            return False
+        return bool(world.clearance(np.array([[x, y, z]]))[0] > radius)
+
+    return is_valid
+
+
+class InsertionGoal(ob.GoalRegion):
+    """The insertion site as a goal region (see the module docstring)."""
+
+    def __init__(self, si: oc.SpaceInformation, problem: NeedleProblem) -> None:
+        super().__init__(si)
+        self._problem = problem
+        self.setThreshold(problem.scene.insertion_tolerance)
+
+    def distanceGoal(self, state) -> float:
+        p, R, t = read_state(state)
+        scene = self._problem.scene
+        d = float(np.linalg.norm(p - scene.insertion))
+        if d <= scene.insertion_tolerance and (
+                scene.insertion_direction is None
+                or float(np.dot(R[:, 2], scene.insertion_direction)) >= math.cos(scene.insertion_max_angle)):
+            return d
+        return 0.0 if self._problem.connection(p, R, t) is not None else max(d, 2 * scene.insertion_tolerance)

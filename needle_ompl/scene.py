@@ -1,0 +1,231 @@
+"""Scene and Needle: workspace, insertion site, target pose, obstacles, force model; YAML files.
+
+Scene file (YAML or JSON; ``format: needle-ompl/scene``, version 1, both optional)::
+
+    needle:    {kappa_max: 0.02, diameter: 1.0, clearance: 1.0, max_length: 200.0}
+    insertion: {position: [x, y, z], tolerance: 0.5,          # tolerance optional (mm)
+                direction: [dx, dy, dz], max_angle: 0.5}       # optional cone (rad)
+    target:    {position: [x, y, z], direction: [dx, dy, dz]}  # insertion direction at the tip
+    obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]
+    force_model: shear-double          # a preset name, a parameter file, or the parameter object
+    bounds:    {low: [x, y, z], high: [x, y, z]}                # optional
+
+Units mm. A scene is checked when read: unknown keys or obstacle types, a target or insertion
+site inside or closer than diameter/2 + clearance to an obstacle, a zero target direction,
+kappa_max <= 0, points outside the bounds, or a target farther than max_length all raise
+:class:`~needle_ompl.errors.InputError` naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from . import params as params_mod
+from .errors import InputError
+from .obstacles import Obstacle, parse_obstacle
+from .params import ForceParams
+from .validate import mapping, no_unknown_keys, number, require, vector
+
+SCENE_FORMAT = "needle-ompl/scene"
+
+
+@dataclass(frozen=True)
+class Needle:
+    """kappa_max (1/mm), outer diameter and clearance (mm), maximum insertion length (mm)."""
+
+    kappa_max: float = 0.02
+    diameter: float = 1.0
+    clearance: float = 1.0
+    max_length: float = 250.0
+
+    @property
+    def tube_radius(self) -> float:
+        """The swept radius every obstacle must stay outside: diameter/2 + clearance."""
+        return self.diameter / 2.0 + self.clearance
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """A validated planning problem in world millimetres."""
+
+    needle: Needle
+    insertion: np.ndarray
+    target: np.ndarray
+    target_direction: np.ndarray
+    obstacles: tuple[Obstacle, ...]
+    force_model: ForceParams
+    bounds_low: np.ndarray
+    bounds_high: np.ndarray
+    insertion_tolerance: float = 0.5
+    insertion_direction: np.ndarray | None = None
+    insertion_max_angle: float | None = None
+    name: str = "scene"
+    source: str = "scene"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scene-file form (round-trips through :func:`from_dict`)."""
+        ins: dict[str, Any] = {"position": self.insertion.tolist(), "tolerance": self.insertion_tolerance}
+        if self.insertion_direction is not None:
+            ins["direction"] = self.insertion_direction.tolist()
+            ins["max_angle"] = self.insertion_max_angle
+        return {
+            "format": SCENE_FORMAT,
+            "version": 1,
+            "name": self.name,
+            "needle": dataclasses.asdict(self.needle),
+            "insertion": ins,
+            "target": {"position": self.target.tolist(), "direction": self.target_direction.tolist()},
+            "obstacles": [o.to_dict() for o in self.obstacles],
+            "force_model": self.force_model.to_dict(),
+            "bounds": {"low": self.bounds_low.tolist(), "high": self.bounds_high.tolist()},
+            **self.extra,
+        }
+
+
+_TOP = {"format", "version", "name", "needle", "insertion", "target", "obstacles", "force_model",
+        "bounds", "description"}
+
+
+def default_bounds(insertion: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A box around insertion site and target with a margin of max(20 mm, half their distance)."""
+    margin = max(20.0, 0.5 * float(np.linalg.norm(target - insertion)))
+    return np.minimum(insertion, target) - margin, np.maximum(insertion, target) + margin
+
+
+def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> Scene:
+    """Parse and check a scene object; every problem names ``source`` and the field."""
+    obj = mapping(source, "", obj)
+    no_unknown_keys(source, obj, _TOP)
+    fmt = obj.get("format", SCENE_FORMAT)
+    if fmt != SCENE_FORMAT:
+        raise InputError(source, "format", f"expected {SCENE_FORMAT!r}, got {fmt!r}")
+    if obj.get("version", 1) != 1:
+        raise InputError(source, "version", f"unsupported version {obj.get('version')!r}")
+    needle = _needle(source, obj.get("needle", {}))
+    ins = mapping(source, "insertion", require(source, obj, "insertion"))
+    no_unknown_keys(source, ins, {"position", "tolerance", "direction", "max_angle"}, "insertion.")
+    insertion = vector(source, "insertion.position", require(source, ins, "position", "insertion."))
+    tol = number(source, "insertion.tolerance", ins.get("tolerance", 0.5), minimum=0.0)
+    ins_dir, ins_angle = None, None
+    if "direction" in ins or "max_angle" in ins:
+        d = vector(source, "insertion.direction", require(source, ins, "direction", "insertion."),
+                   nonzero=True)
+        ins_dir = d / np.linalg.norm(d)
+        ins_angle = number(source, "insertion.max_angle", require(source, ins, "max_angle", "insertion."),
+                           minimum=0.0, strict=True, maximum=np.pi)
+    tgt = mapping(source, "target", require(source, obj, "target"))
+    no_unknown_keys(source, tgt, {"position", "direction"}, "target.")
+    target = vector(source, "target.position", require(source, tgt, "position", "target."))
+    direction = vector(source, "target.direction", require(source, tgt, "direction", "target."),
+                       nonzero=True)
+    raw_obs = obj.get("obstacles", [])
+    if raw_obs is None:
+        raw_obs = []
+    if not isinstance(raw_obs, list):
+        raise InputError(source, "obstacles", "expected a list")
+    obstacles = tuple(parse_obstacle(source, f"obstacles[{i}]", o, base_dir)
+                      for i, o in enumerate(raw_obs))
+    model = _force_model(source, obj.get("force_model", params_mod.DEFAULT_PRESET), needle, base_dir)
+    if "bounds" in obj:
+        b = mapping(source, "bounds", obj["bounds"])
+        no_unknown_keys(source, b, {"low", "high"}, "bounds.")
+        low = vector(source, "bounds.low", require(source, b, "low", "bounds."))
+        high = vector(source, "bounds.high", require(source, b, "high", "bounds."))
+        if np.any(high <= low):
+            raise InputError(source, "bounds", "high must exceed low on every axis")
+    else:
+        low, high = default_bounds(insertion, target)
+    scene = Scene(needle, insertion, target, direction / np.linalg.norm(direction), obstacles, model,
+                  low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source)
+    check_feasible(scene)
+    return scene
+
+
+def _needle(source: str, raw: Any) -> Needle:
+    raw = mapping(source, "needle", raw)
+    no_unknown_keys(source, raw, {"kappa_max", "diameter", "clearance", "max_length"}, "needle.")
+    d = Needle()
+    return Needle(
+        kappa_max=number(source, "needle.kappa_max", raw.get("kappa_max", d.kappa_max), minimum=0.0,
+                         strict=True),
+        diameter=number(source, "needle.diameter", raw.get("diameter", d.diameter), minimum=0.0),
+        clearance=number(source, "needle.clearance", raw.get("clearance", d.clearance), minimum=0.0),
+        max_length=number(source, "needle.max_length", raw.get("max_length", d.max_length), minimum=0.0,
+                          strict=True),
+    )
+
+
+def _force_model(source: str, raw: Any, needle: Needle, base_dir: Path | None) -> ForceParams:
+    """Presets take the needle's kappa_max; explicit parameters must agree with it."""
+    if isinstance(raw, str) and raw in params_mod.PRESETS:
+        return dataclasses.replace(params_mod.PRESETS[raw], kappa_max=needle.kappa_max)
+    if isinstance(raw, str):
+        p = Path(raw)
+        if base_dir is not None and not p.is_absolute():
+            p = base_dir / p
+        if not p.exists():
+            known = ", ".join(params_mod.PRESETS)
+            raise InputError(source, "force_model", f"unknown preset or missing file {raw!r} (presets: {known})")
+        model = params_mod.load(p)
+    elif isinstance(raw, Mapping):
+        model = params_mod.from_dict(raw, f"{source}: force_model")
+    else:
+        raise InputError(source, "force_model", f"expected a preset name or parameter object, got {raw!r}")
+    if abs(model.kappa_max - needle.kappa_max) > 1e-9 * needle.kappa_max:
+        raise InputError(source, "force_model.kappa_max",
+                         f"{model.kappa_max:g} differs from needle.kappa_max {needle.kappa_max:g}")
+    return model
+
+
+def check_feasible(scene: Scene) -> None:
+    """Reject scenes no plan can satisfy (points in obstacles or outside bounds, too far)."""
+    src = scene.source
+    r = scene.needle.tube_radius
+    for name, point in (("target.position", scene.target), ("insertion.position", scene.insertion)):
+        if np.any(point < scene.bounds_low) or np.any(point > scene.bounds_high):
+            raise InputError(src, name, "lies outside the workspace bounds")
+        for i, ob in enumerate(scene.obstacles):
+            gap = float(ob.clearance(point[None, :])[0])
+            if gap <= r:
+                where = "inside" if gap < 0 else "too close to"
+                raise InputError(src, name, f"{where} obstacles[{i}] (gap {gap:.3f} mm, needs > {r:g} mm)")
+    dist = float(np.linalg.norm(scene.target - scene.insertion))
+    if dist > scene.needle.max_length:
+        raise InputError(src, "needle.max_length", f"target is {dist:.1f} mm from the insertion site, "
+                         f"beyond {scene.needle.max_length:g} mm")
+    if dist <= scene.insertion_tolerance:
+        raise InputError(src, "target.position", "coincides with the insertion site")
+
+
+def load(path: str | Path) -> Scene:
+    """Read a scene file (YAML or JSON)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), "", f"cannot read: {exc}") from None
+    try:
+        obj = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(str(path), "", f"not valid YAML{line}") from None
+    return from_dict(obj, str(path), path.parent)
+
+
+def save(path: str | Path, scene: Scene) -> None:
+    """Write a scene as YAML (atomically)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(yaml.safe_dump(scene.to_dict(), sort_keys=False))
+    tmp.replace(path)

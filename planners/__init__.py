@@ -1,0 +1,1 @@
+"""Planner plugins (entry points ``needle_ompl.planners``): factories ``(si, problem)``."""

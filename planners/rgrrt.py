@@ -1,0 +1,204 @@
+"""Backward reachability-guided RRT (RG-RRT) as an OMPL planner.
+
+The tree grows from the target pose (OMPL's start) toward the insertion site (OMPL's goal).
+Each iteration samples a workspace point (the insertion site with probability ``goal_bias``);
+the candidates are the nodes from which one backward arc with kappa <= kappa_max reaches that
+point, and the nearest is the one whose arc is shortest. The tree extends along that arc by at
+most ``step`` mm; a goal sample that is reachable and free is connected exactly, ending the
+search. Edges are collision-checked every <= 0.5 mm, the force tracks advance in O(1) per edge
+(:func:`needle_ompl.force.edge_step`), and an edge whose cost-to-come would exceed the current
+threshold c_max is pruned (nodes above c_max are never extended). After ``iteration_limit``
+iterations without a solution the tree restarts from the root with the limit raised by 5 %.
+
+The tree stays in numpy arrays (:mod:`rgrrt_tree`); OMPL states exist only for the solution.
+Successive ``solve`` calls (the bottleneck driver lowering c_max) keep the tree: nodes above
+the new threshold simply stop being candidates.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from ompl import base as ob
+from ompl import util as ou
+
+from needle_ompl.collision import CHECK_SPACING
+from needle_ompl.force import UNSTARTED, edge_step
+from needle_ompl.problem import NeedleProblem
+from needle_ompl.space import Tracks
+
+from .rgrrt_tree import Tree, backward_arc, nearest_reachable
+
+DEFAULT_STEP = 10.0
+"""Longest extension (mm) toward a sampled point."""
+DEFAULT_GOAL_BIAS = 0.1
+DEFAULT_ITERATION_LIMIT = 10_000
+RESTART_GROWTH = 1.05
+_BATCH = 4096
+
+
+class RGRRT(ob.Planner):
+    """Backward RG-RRT carrying the force tracks n_rot, n_norot in every node."""
+
+    def __init__(self, si, problem: NeedleProblem, *, step: float = DEFAULT_STEP,
+                 goal_bias: float = DEFAULT_GOAL_BIAS, iteration_limit: int = DEFAULT_ITERATION_LIMIT,
+                 seed: int | None = None, connect_every_node: bool = True, name: str = "RGRRT") -> None:
+        super().__init__(si, name)
+        self.problem = problem
+        self.step = float(step)
+        self.goal_bias = float(goal_bias)
+        self.initial_limit = int(iteration_limit)
+        self.seed = seed
+        self.connect_every_node = bool(connect_every_node)
+        self.stats = {"iterations": 0, "restarts": 0, "nodes": 0, "solve_time": 0.0}
+        self._rng: np.random.Generator | None = None
+        self._reset_search()
+
+    # -- OMPL interface -------------------------------------------------------------------
+
+    def clear(self) -> None:
+        super().clear()
+        self._rng = None
+        self.stats = {"iterations": 0, "restarts": 0, "nodes": 0, "solve_time": 0.0}
+        self._reset_search()
+
+    def solve(self, ptc) -> ob.PlannerStatus:
+        """Search until a solution within the threshold is found or ``ptc`` says stop."""
+        t0 = time.perf_counter()
+        if self._rng is None:
+            seed = self.seed if self.seed is not None else ou.RNG().uniformInt(0, 2**31 - 1)
+            self._rng = np.random.default_rng(seed)
+        if self.tree.n == 0:
+            self._add_root()
+        found = self._search(ptc)
+        self.stats["solve_time"] += time.perf_counter() - t0
+        self.stats["nodes"] = self.tree.n
+        if found is None:
+            return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
+        path = self.problem.control_path(*found)
+        self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
+        return ob.PlannerStatus(ob.PlannerStatus.EXACT_SOLUTION)
+
+    # -- search ---------------------------------------------------------------------------
+
+    def _reset_search(self) -> None:
+        self.tree = Tree()
+        self.limit = float(self.initial_limit)
+        self.attempt_iterations = 0
+        self._samples = np.empty((0, 3))
+        self._coins = np.empty(0)
+        self._k = 0
+
+    def _add_root(self) -> None:
+        s = self.problem.scene
+        self.tree.add(s.target, self.problem.target_rotation, UNSTARTED, UNSTARTED, 0.0, 0.0, 0.0,
+                      -1, 0.0, 0.0, 0.0)
+
+    def _restart(self) -> None:
+        limit = self.limit * RESTART_GROWTH
+        self.stats["restarts"] += 1
+        self.tree = Tree()
+        self._add_root()
+        self.limit = limit
+        self.attempt_iterations = 0
+
+    def _draw(self) -> None:
+        s = self.problem.scene
+        lo, hi = s.bounds_low, s.bounds_high
+        self._samples = lo + (hi - lo) * self._rng.random((_BATCH, 3))
+        self._coins = self._rng.random(_BATCH)
+        self._k = 0
+
+    def _search(self, ptc):
+        prob = self.problem
+        scene = prob.scene
+        P = prob.params
+        kmax, max_len = scene.needle.kappa_max, scene.needle.max_length
+        low, high = scene.bounds_low, scene.bounds_high
+        goal = scene.insertion
+        radius = prob.radius
+        world = prob.world
+        length_cost = prob.length_cost
+        consts = (kmax, P.F_p_rot, P.F_p_norot, P.mu_rot, P.mu_norot, P.f_c, P.is_single)
+        step, bias = self.step, self.goal_bias
+        while True:
+            threshold = prob.threshold.value
+            for _ in range(256):
+                if self._k >= self._samples.shape[0]:
+                    self._draw()
+                k = self._k
+                self._k += 1
+                self.stats["iterations"] += 1
+                self.attempt_iterations += 1
+                to_goal = self._coins[k] < bias
+                q = goal if to_goal else self._samples[k]
+                t = self.tree
+                i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, threshold,
+                                                     kmax, max_len)
+                if i < 0:
+                    continue
+                connect = to_goal
+                ell = L if connect else min(L, step)
+                if connect and not self._connection_ok(i, kappa, phi, L):
+                    connect = False
+                    ell = min(L, step)
+                n_r, n_n, fcost = edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, ell, *consts)
+                depth = t.depth[i] + ell
+                key = depth if length_cost else fcost
+                if not key <= threshold:
+                    continue
+                p2, R2 = backward_arc(t.pos[i], t.rot[i], kappa, phi, ell)
+                if not connect:
+                    if np.any(p2 < low) or np.any(p2 > high):
+                        continue
+                    if not world.arc_free(t.pos[i], t.rot[i], kappa, phi, -ell, radius, CHECK_SPACING):
+                        continue
+                j = t.add(p2, R2, n_r, n_n, fcost, key, depth, i, kappa, phi, ell)
+                if not connect and self.connect_every_node:
+                    j = self._try_connect(j, threshold, consts)
+                    connect = j >= 0
+                if connect:
+                    self.attempt_iterations = 0
+                    return self._solution(j)
+            if self.attempt_iterations >= self.limit:
+                self._restart()
+            if ptc.eval():
+                return None
+
+    def _try_connect(self, i: int, threshold: float, consts) -> int:
+        """Add the exact arc from node i to the insertion site if admissible; its index or -1."""
+        t = self.tree
+        prob = self.problem
+        s = prob.scene
+        arc = nearest_reachable(s.insertion, t.pos[i:i + 1], t.rot[i:i + 1], t.key[i:i + 1],
+                                t.depth[i:i + 1], 1, threshold, s.needle.kappa_max, s.needle.max_length)
+        if arc[0] < 0:
+            return -1
+        _, kappa, phi, L = arc
+        n_r, n_n, fcost = edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, L, *consts)
+        depth = t.depth[i] + L
+        key = depth if prob.length_cost else fcost
+        if not key <= threshold or not self._connection_ok(i, kappa, phi, L):
+            return -1
+        p2, R2 = backward_arc(t.pos[i], t.rot[i], kappa, phi, L)
+        return t.add(p2, R2, n_r, n_n, fcost, key, depth, i, kappa, phi, L)
+
+    def _connection_ok(self, i: int, kappa: float, phi: float, L: float) -> bool:
+        t = self.tree
+        prob = self.problem
+        s = prob.scene
+        if s.insertion_direction is not None:
+            _, R0 = backward_arc(t.pos[i], t.rot[i], kappa, phi, L)
+            if float(np.dot(R0[:, 2], s.insertion_direction)) < math.cos(s.insertion_max_angle):
+                return False
+        return prob.world.arc_free(t.pos[i], t.rot[i], kappa, phi, -L, prob.radius, CHECK_SPACING)
+
+    def _solution(self, j: int):
+        t = self.tree
+        ids = t.branch(j)
+        states = [(t.pos[i].copy(), t.rot[i].copy(),
+                   Tracks(t.n_rot[i], t.n_norot[i], t.key[i], t.depth[i])) for i in ids]
+        controls = [tuple(t.ctrl[i]) for i in ids[1:]]
+        return states, controls

@@ -1,0 +1,1 @@
+"""Scene plugins (entry points ``needle_ompl.scenes``) and the shipped scenes (*.yaml)."""
