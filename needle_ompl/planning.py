@@ -49,9 +49,19 @@ class PlanResult:
         return self.path is not None
 
 
-def ompl_seed(seed: int) -> int:
-    """OMPL refuses seed 0, so OMPL's RNG gets seed + 1."""
-    return int(seed) + 1
+_OMPL_SEEDED: list[int] = []
+
+
+def seed_ompl(seed: int) -> None:
+    """Seed OMPL's global RNG with seed + 1 (OMPL refuses 0), once per process.
+
+    OMPL ignores (and complains about) a second seed once sampling has started, so OMPL's own
+    planners are bit-reproducible per process (each CLI run); RG-RRT takes ``seed`` directly
+    and is reproducible anywhere.
+    """
+    if not _OMPL_SEEDED:
+        ou.RNG.setSeed(int(seed) + 1)
+        _OMPL_SEEDED.append(int(seed))
 
 
 def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_budget: float = 10.0,
@@ -64,7 +74,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     from .planners.bottleneck import BottleneckPlanner
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    ou.RNG.setSeed(ompl_seed(seed))
+    seed_ompl(seed)
     problem = NeedleProblem(scene, objective)
     factory = plugins.planner_factory(planner)
     inner = factory(problem.si, problem, seed=seed, **(planner_options or {}))

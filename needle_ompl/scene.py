@@ -173,7 +173,8 @@ def _force_model(source: str, raw: Any, needle: Needle, base_dir: Path | None) -
             p = base_dir / p
         if not p.exists():
             known = ", ".join(params_mod.PRESETS)
-            raise InputError(source, "force_model", f"unknown preset or missing file {raw!r} (presets: {known})")
+            raise InputError(source, "force_model",
+                             f"unknown preset or missing file {raw!r} (presets: {known})")
         model = params_mod.load(p)
     elif isinstance(raw, Mapping):
         model = params_mod.from_dict(raw, f"{source}: force_model")

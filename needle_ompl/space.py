@@ -52,9 +52,12 @@ def make_state_space(low: np.ndarray, high: np.ndarray) -> ob.CompoundStateSpace
     se3.setBounds(b)
     rv = ob.RealVectorStateSpace(4)
     rb = ob.RealVectorBounds(4)
-    for i in range(4):
-        rb.setLow(i, -1.0)
-        rb.setHigh(i, 1e300)
+    # Sampler bounds only: samplers (EST draws uniform states and checks their validity) then
+    # produce a fresh "nothing started, cost 0, depth 0" part. Propagated states carry any
+    # value; validity is decided by the checker, never by these bounds.
+    for i, (lo, hi) in enumerate([(UNSTARTED, 0.0), (UNSTARTED, 0.0), (0.0, 1e-9), (0.0, 1e-9)]):
+        rb.setLow(i, lo)
+        rb.setHigh(i, hi)
     rv.setBounds(rb)
     space.addSubspace(se3, 1.0)
     space.addSubspace(rv, 0.0)
