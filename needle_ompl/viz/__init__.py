@@ -1,0 +1,1 @@
+"""Figures and viewers (matplotlib with the Agg backend; meshcat scenes)."""
