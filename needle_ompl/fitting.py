@@ -236,6 +236,28 @@ class FitResult:
     message: str
     train_runs: tuple[str, ...]
     seconds: float
+    active_bounds: tuple[str, ...] = ()
+    """Parameters the optimum pressed against a box bound (not identified by these data), and
+    double-model order constraints that are active (F_p,norot = F_p,rot or mu_norot = mu_rot)."""
+
+
+_COORDS = {"single": ("F_p", "mu", "f_c"),
+           "double": ("F_p_rot", "F_p_norot = F_p_rot", "mu_rot", "mu_norot = mu_rot", "f_c")}
+
+
+def active_bounds(theta: np.ndarray, model: str, tol: float = 1e-3) -> tuple[str, ...]:
+    """Names of the coordinates of ``theta`` within ``tol`` of a bound (see FitResult)."""
+    lo, hi = bounds(model)
+    out = []
+    for name, kind, th, a, b in zip(_COORDS[model], _KINDS[model], theta, lo, hi, strict=True):
+        if kind == "t":
+            if th - a < tol:
+                out.append(f"{name} (constraint active)")
+        elif th - a < tol:
+            out.append(f"{name} at its lower bound {math.exp(a):g}")
+        elif b - th < tol:
+            out.append(f"{name} at its upper bound {math.exp(b):g}")
+    return tuple(out)
 
 
 def _solve(fun, starts: list[np.ndarray], model: str, **kw):
@@ -287,7 +309,7 @@ def fit_force(runs: Sequence[Run], model: str, *, kappa_max: float | None = None
     params = to_params(v, model, kmax, shear)
     return FitResult(params, "force", float(sol.cost), math.sqrt(2 * sol.cost / design.size), design.size,
                      nfev, len(inits), bool(sol.success), str(sol.message), tuple(r.name for r in runs),
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, active_bounds(sol.x, model))
 
 
 def _shear_screen(model: str, kmax: float, f_sh: float, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -323,7 +345,7 @@ def fit_shear(runs: Sequence[Run], model: str, *, kappa_max: float | None = None
     params = to_params(unpack(sol.x, model), model, kmax, f_shear)
     return FitResult(params, "shear", float(sol.cost), math.sqrt(2 * sol.cost / len(labelled)), len(labelled),
                      nfev + screen, len(inits), bool(sol.success), str(sol.message),
-                     tuple(r.name for r in runs), time.perf_counter() - t0)
+                     tuple(r.name for r in runs), time.perf_counter() - t0, active_bounds(sol.x, model))
 
 
 def fit(runs: Sequence[Run], method: str, model: str, **kw) -> FitResult:

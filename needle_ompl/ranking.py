@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import rankdata
+from scipy.stats import norm, rankdata
 
 EXACT_MAX_N = 8
 """Up to this many runs the p-value enumerates every permutation."""
@@ -51,6 +51,9 @@ class TauResult:
     n: int
     exact: bool
     n_permutations: int
+    p_normal: float = math.nan
+    """Normal approximation from the permutation distribution's mean and sd (for comparison
+    with the paper's tiny p-values; poor for small n and in the far tail)."""
 
 
 def _predicted(pred: Sequence[float | None] | np.ndarray) -> np.ndarray:
@@ -124,18 +127,29 @@ def permutation_test(true, pred, *, distance: str = "abs", n_permutations: int =
         perms = np.array(list(itertools.permutations(range(n))), dtype=np.intp)
         taus = _tau_many(ranks[perms], i, j, w)
         hits = int(np.count_nonzero(taus >= tau - _TOL))
-        return TauResult(tau, hits / perms.shape[0], n, True, perms.shape[0])
+        return TauResult(tau, hits / perms.shape[0], n, True, perms.shape[0], _normal_p(tau, taus))
     if n_permutations < 1:
         raise ValueError("n_permutations must be >= 1")
     rng = np.random.default_rng(seed)
     hits = 0
     done = 0
+    moments = np.zeros(2)
     while done < n_permutations:
         m = min(chunk, n_permutations - done)
         perms = rng.permuted(np.tile(np.arange(n), (m, 1)), axis=1)
-        hits += int(np.count_nonzero(_tau_many(ranks[perms], i, j, w) >= tau - _TOL))
+        taus = _tau_many(ranks[perms], i, j, w)
+        hits += int(np.count_nonzero(taus >= tau - _TOL))
+        moments += (taus.sum(), np.square(taus).sum())
         done += m
-    return TauResult(tau, (1 + hits) / (1 + n_permutations), n, False, n_permutations)
+    mean = moments[0] / done
+    sd = math.sqrt(max(moments[1] / done - mean ** 2, 0.0))
+    p_norm = float(norm.sf((tau - mean) / sd)) if sd > 0 else math.nan
+    return TauResult(tau, (1 + hits) / (1 + n_permutations), n, False, n_permutations, p_norm)
+
+
+def _normal_p(tau: float, taus: np.ndarray) -> float:
+    sd = float(taus.std())
+    return float(norm.sf((tau - taus.mean()) / sd)) if sd > 0 else math.nan
 
 
 def labelled_pairs(true: Sequence[float | None], pred: Sequence[float | None]

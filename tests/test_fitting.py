@@ -159,3 +159,13 @@ def test_dataset_size_study_shapes(low_noise_runs):
     assert res.sizes == (1, 3) and set(res.tau) == {"force-single", "shear-single"}
     assert res.tau["force-single"].shape == (2, 2) and np.all(np.isfinite(res.tau["shear-single"]))
     assert fitting.study_subsets(8, [3], 2, 0)[0][1].size == 3
+
+
+def test_active_bounds_are_reported():
+    lo, hi = fitting.bounds("double")
+    theta = np.array([lo[0], lo[1], 0.0, 1.0, hi[4]])
+    notes = fitting.active_bounds(theta, "double")
+    assert any("F_p_rot at its lower bound" in n for n in notes)
+    assert any("F_p_norot = F_p_rot" in n for n in notes)
+    assert any("f_c at its upper bound" in n for n in notes)
+    assert fitting.active_bounds(np.zeros(3), "single") == ()

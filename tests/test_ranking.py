@@ -116,3 +116,9 @@ def test_labelled_pairs_drops_unlabelled_runs():
     t, p = ranking.labelled_pairs([1.0, None, 3.0], [2.0, 5.0, None])
     np.testing.assert_array_equal(t, [1.0, 3.0])
     np.testing.assert_array_equal(p, [2.0, math.inf])
+
+
+def test_normal_approximation_is_reported_and_small_for_strong_order():
+    t = np.arange(30.0)
+    res = ranking.permutation_test(t, t + np.random.default_rng(2).normal(0, 2, 30), n_permutations=2000)
+    assert 0 < res.p_normal < 1e-6 and res.p_value == pytest.approx(1 / 2001)

@@ -119,11 +119,13 @@ def run(args: argparse.Namespace) -> int:
         "params": res.params.to_dict(), "tau_D": _finite(tr.tau_D), "p_value": _finite(tr.p_value),
         "train_runs": list(res.train_runs), "method": args.method, "model": args.model,
         "n_runs": n, "n_ranked": tr.n, "p_value_method": "exact" if tr.exact else "monte-carlo",
-        "n_permutations": tr.n_permutations, "tau_D_definition": TAU_NOTE, "synthetic_data": synthetic,
+        "n_permutations": tr.n_permutations, "p_value_normal": _finite(tr.p_normal),
+        "tau_D_definition": TAU_NOTE, "synthetic_data": synthetic,
         "never_shear_predicted": int(np.sum(~np.isfinite(pred))),
         "fit": {"cost": res.cost, "rms": res.rms, "residuals": res.n_residuals, "nfev": res.nfev,
                 "starts": res.starts, "success": res.success, "message": res.message,
-                "seconds": round(res.seconds, 4), "curvature": args.curvature},
+                "seconds": round(res.seconds, 4), "curvature": args.curvature,
+                "active_bounds": list(res.active_bounds)},
         "runs": [{"name": r.name, "train": r.name in set(res.train_runs),
                   "labelled_shear_depth": r.shear_depth, "predicted_shear_depth": _finite(d)}
                  for r, d in zip(runs, pred, strict=True)],
@@ -187,7 +189,10 @@ def _print_text(r: dict[str, Any], out: str) -> None:
         print(f"  {k:<10} {p[k]:.6g}")
     tau = "n/a" if r["tau_D"] is None else f"{r['tau_D']:.4f}"
     pv = "n/a" if r["p_value"] is None else f"{r['p_value']:.3g}"
+    pn = "" if r["p_value_normal"] is None else f"; normal approximation {r['p_value_normal']:.2g}"
     print(f"tau_D {tau} over {r['n_ranked']} labelled runs, p = {pv} ({r['p_value_method']}, "
-          f"{r['n_permutations']} orders); {r['never_shear_predicted']} predicted never to shear")
+          f"{r['n_permutations']} orders{pn}); {r['never_shear_predicted']} predicted never to shear")
     print(f"  {TAU_NOTE}")
+    for note in r["fit"]["active_bounds"]:
+        print(f"  note: {note}" + ("" if "constraint" in note else " (not identified by these data)"))
     print(f"wrote {out}" + (f" and {len(r['report']['figures'])} figures" if "report" in r else ""))
