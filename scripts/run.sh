@@ -3,4 +3,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/needle-ompl force needle_ompl/examples/three_segments.json "$@"
+mkdir -p out
+exec .venv/bin/needle-ompl plan scenes/default.yaml --time 10 --out out/plan.json "$@"
