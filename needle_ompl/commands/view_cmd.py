@@ -1,0 +1,89 @@
+"""`needle-ompl view PLAN.json [more plans]`: live meshcat viewer, or a static HTML file.
+
+Without ``--html``: start a viewer server on 127.0.0.1, print its URL, open a browser (unless
+``--no-browser`` or no display) and serve until Ctrl-C (or ``--hold`` seconds); the server
+is stopped on the way out. With ``--html OUT``: write one self-contained page (works from
+``file://``) and exit; no server is started and no browser opened.
+
+The scene (obstacles, bounds) comes from ``--scene``, else from the first plan's
+``scene.source`` when that file exists, else only the plans and their insertion site and
+target are drawn.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ..errors import InputError
+
+NAME = "view"
+HELP = "show plans in a 3-D viewer (live in the browser, or a static HTML file)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("plans", nargs="+", metavar="PLAN.json", help="plan files (needle-ompl plan --out)")
+    parser.add_argument("--scene", help="scene YAML/JSON (default: the plan's own scene file, if present)")
+    parser.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML file and exit")
+    parser.add_argument("--no-browser", action="store_true", help="do not open a browser (live viewer)")
+    parser.add_argument("--hold", type=float, metavar="SECONDS",
+                        help="serve for this long, then exit (default: until Ctrl-C)")
+    parser.add_argument("--port", type=int, default=0,
+                        help="web port on 127.0.0.1 (default 0: any free port; a busy port is an error)")
+    parser.add_argument("--colour", choices=("f_perp", "n"), default="f_perp",
+                        help="colour the needle by f_perp(s) (default) or n(s) first")
+    parser.add_argument("--frames", type=int, default=40,
+                        help="insertion animation frames (default 40; 0: no animation)")
+    parser.add_argument("--play", action="store_true", help="play the insertion animation on load")
+    parser.add_argument("--scale-max", type=float, metavar="F",
+                        help="top of the colour scale (default: the largest value shown)")
+    parser.add_argument("--tube-radius", type=float, metavar="MM",
+                        help="drawn needle radius (default: diameter/2 + clearance)")
+    parser.add_argument("--no-tree", action="store_true",
+                        help="do not draw a search tree the plan carries (its 'tree' edges)")
+
+
+def _check(args: argparse.Namespace) -> None:
+    if args.hold is not None and not (math.isfinite(args.hold) and args.hold >= 0):
+        raise InputError("--hold", "", f"must be a non-negative number of seconds, got {args.hold}")
+    if not 0 <= args.port <= 65535:
+        raise InputError("--port", "", f"must be 0..65535, got {args.port}")
+    if not 0 <= args.frames <= 400:
+        raise InputError("--frames", "", f"must be 0..400, got {args.frames}")
+    for name in ("scale_max", "tube_radius"):
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise InputError("--" + name.replace("_", "-"), "", f"must be positive, got {value}")
+    if args.html is not None and not Path(args.html).parent.exists():
+        raise InputError("--html", "", f"directory {Path(args.html).parent} does not exist")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check(args)
+    from .. import scene as scene_mod
+    from ..viz.colours import plan_views, read_plan, scene_for_plan
+    from ..viz.live import view_plans
+    from ..viz.meshcat_scene import Markers, ViewOptions
+
+    plans = [read_plan(p) for p in args.plans]
+    scene = scene_mod.load(args.scene) if args.scene else scene_for_plan(plans[0], args.plans[0])
+    options = ViewOptions(quantity=args.colour, frames=args.frames, play=args.play,
+                          scale_max=args.scale_max, tube_radius=args.tube_radius,
+                          show_tree=not args.no_tree)
+    if args.html is not None:
+        from ..viz.static import write_html
+
+        views = plan_views(list(zip(plans, args.plans, strict=True)), spacing=1.0)
+        markers = None if scene is not None else Markers.from_plan(plans[0])
+        title = f"needle-ompl: {', '.join(v.label for v in views)}"
+        size, _ = write_html(args.html, views, scene, markers, options, title)
+        print(f"wrote {args.html} ({size / 1e6:.2f} MB)")
+        return 0
+    from ..viz.server import ServerError
+
+    try:
+        return view_plans(plans, scene, sources=args.plans, options=options,
+                          open_browser=not args.no_browser, hold=args.hold, port=args.port)
+    except ServerError as exc:
+        raise InputError("--port" if args.port else "viewer", "", str(exc)) from None

@@ -1,0 +1,344 @@
+"""A meshcat server that listens on loopback only, and its lifecycle.
+
+meshcat 0.3.2's own server (``python -m meshcat.servers.zmqserver``) binds its web port on
+every interface, silently moves to the next port when one is busy (so a client can end up
+talking to a stale server), and is only cleaned up by an ``atexit`` hook. This module instead:
+
+- runs the child ``python -m needle_ompl.viz.server --token T --parent-pid P`` whose web
+  server (HTTP + websocket) and ZMQ socket are bound to ``127.0.0.1`` only, on ports the
+  kernel picks (or a ``--port`` the user asks for: busy means an error, never another port);
+- the child prints one JSON line ``{"ready": true, "pid", "token", "zmq_url", "web_url"}`` and
+  answers ``GET /needle-ompl/id`` with its pid and token, so :meth:`ViewerServer.start`
+  checks it is talking to the process it started, and refuses anything else;
+- the child exits when its parent dies (``PR_SET_PDEATHSIG`` on Linux, plus a parent-pid
+  watch every 0.5 s), on SIGTERM/SIGINT, and :meth:`ViewerServer.stop` kills it; every live
+  server is also stopped at interpreter exit.
+
+It also stores meshcat's ``set_control`` commands (GUI buttons), which the stock server
+rejects, so they replay to every browser that connects.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import secrets
+import select
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from typing import Any
+
+LOOPBACK = "127.0.0.1"
+CONTROLS_NODE = "needle_ompl_controls"
+"""Top-level scene-tree node whose properties hold ``set_control`` commands, in order."""
+ID_ROUTE = "/needle-ompl/id"
+
+_LIVE: set[ViewerServer] = set()
+
+
+class ServerError(RuntimeError):
+    """The viewer server could not be started or is not the process we started."""
+
+
+def apply_command(tree: Any, cmd: str, path: list[str], data: bytes) -> None:
+    """Record one packed meshcat command in a ``meshcat.servers.tree`` scene tree.
+
+    The same rules as meshcat's server (set_object resets the node's properties; delete of
+    the root clears everything), plus ``set_control`` kept under :data:`CONTROLS_NODE`.
+    Walking the tree (``meshcat.servers.tree.walk``) replays the scene in order.
+    """
+    from meshcat.servers.tree import find_node
+
+    if cmd == "set_control":
+        find_node(tree, [CONTROLS_NODE]).properties.append(data)
+    elif cmd == "set_transform":
+        find_node(tree, path).transform = data
+    elif cmd == "set_object":
+        node = find_node(tree, path)
+        node.object = data
+        node.properties = []
+    elif cmd == "set_property":
+        find_node(tree, path).properties.append(data)
+    elif cmd == "set_animation":
+        find_node(tree, path).animation = data
+    elif cmd == "delete":
+        if path:
+            find_node(tree, path[:-1]).pop(path[-1], None)
+        else:
+            tree.clear()
+            tree.object, tree.properties, tree.transform, tree.animation = None, [], None, None
+    else:
+        raise ValueError(f"unknown meshcat command {cmd!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# Parent side
+
+
+class ViewerServer:
+    """Handle on a loopback-only meshcat server child process.
+
+    ``ViewerServer.start(port=0)`` launches it and returns once it is ready and verified;
+    ``stop()`` (idempotent) kills it and reaps it. Use as a context manager. ``port`` 0 lets
+    the kernel choose a free web port; a busy explicit port raises :class:`ServerError`.
+    """
+
+    def __init__(self, proc: subprocess.Popen, token: str) -> None:
+        self.proc = proc
+        self.token = token
+        self.pid = proc.pid
+        self.zmq_url = ""
+        self.web_url = ""
+
+    @classmethod
+    def launch(cls, port: int = 0) -> ViewerServer:
+        """Start the child without waiting for it (pair with :meth:`wait_ready`)."""
+        token = secrets.token_hex(16)
+        args = [sys.executable, "-u", "-m", "needle_ompl.viz.server", "--token", token,
+                "--parent-pid", str(os.getpid()), "--port", str(int(port))]
+        proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE)
+        server = cls(proc, token)
+        _LIVE.add(server)
+        return server
+
+    @classmethod
+    def start(cls, port: int = 0, timeout: float = 15.0) -> ViewerServer:
+        """Launch, wait until it answers, and verify it is ours."""
+        server = cls.launch(port)
+        try:
+            server.wait_ready(timeout)
+        except BaseException:
+            server.stop()
+            raise
+        return server
+
+    @property
+    def web_port(self) -> int:
+        return int(self.web_url.rsplit(":", 1)[1].split("/", 1)[0])
+
+    @property
+    def zmq_port(self) -> int:
+        return int(self.zmq_url.rsplit(":", 1)[1])
+
+    def wait_ready(self, timeout: float = 15.0) -> None:
+        """Read the child's ready line and check its identity over HTTP."""
+        deadline = time.monotonic() + timeout
+        out = self.proc.stdout
+        assert out is not None
+        line = b""
+        while not line.endswith(b"\n"):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ServerError(f"viewer server (pid {self.pid}) not ready after {timeout:g} s")
+            ready, _, _ = select.select([out], [], [], min(left, 0.2))
+            if ready:
+                chunk = os.read(out.fileno(), 4096)
+                if not chunk:
+                    break
+                line += chunk
+            elif self.proc.poll() is not None:
+                break
+        try:
+            info = json.loads(line.decode("utf-8", "replace"))
+        except json.JSONDecodeError:
+            self.proc.wait(timeout=5)
+            err = self.proc.stderr.read().decode("utf-8", "replace") if self.proc.stderr else ""
+            last = err.strip().splitlines()[-1] if err.strip() else f"exit code {self.proc.returncode}"
+            raise ServerError(f"viewer server failed to start: {last}") from None
+        if info.get("token") != self.token or info.get("pid") != self.pid:
+            raise ServerError("viewer server reported a different identity")
+        self.zmq_url, self.web_url = str(info["zmq_url"]), str(info["web_url"])
+        if not (self.zmq_url.startswith(f"tcp://{LOOPBACK}:")
+                and self.web_url.startswith(f"http://{LOOPBACK}:")):
+            raise ServerError(f"viewer server is not on loopback: {self.web_url}, {self.zmq_url}")
+        self.verify(timeout=max(1.0, deadline - time.monotonic()))
+
+    def verify(self, timeout: float = 5.0) -> None:
+        """Ask the web port who it is; the answer must carry our token and child pid."""
+        url = f"http://{LOOPBACK}:{self.web_port}{ID_ROUTE}"
+        try:
+            with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 (loopback)
+                ident = json.loads(resp.read())
+        except (OSError, ValueError) as exc:
+            raise ServerError(f"viewer server at {url} did not answer: {exc}") from None
+        if ident.get("token") != self.token or ident.get("pid") != self.pid:
+            raise ServerError(f"{url} is served by another process (a stale viewer?)")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> None:
+        """Kill the child and reap it; safe to call more than once."""
+        _LIVE.discard(self)
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()
+
+    def __enter__(self) -> ViewerServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _stop_all() -> None:
+    for server in list(_LIVE):
+        server.stop()
+
+
+atexit.register(_stop_all)
+
+
+class ZmqWindow:
+    """The parent's ZMQ client, a drop-in for ``meshcat.visualizer.ViewerWindow``.
+
+    Every request has a timeout (meshcat's window can block forever); a dead or silent server
+    raises :class:`ServerError`.
+    """
+
+    def __init__(self, zmq_url: str, timeout_ms: int = 10_000) -> None:
+        import zmq
+
+        self._zmq = zmq
+        self.context = zmq.Context.instance()
+        self.socket = self.context.socket(zmq.REQ)
+        self.socket.setsockopt(zmq.RCVTIMEO, timeout_ms)
+        self.socket.setsockopt(zmq.SNDTIMEO, timeout_ms)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.connect(zmq_url)
+        self.zmq_url = zmq_url
+
+    def _recv(self) -> bytes:
+        try:
+            return self.socket.recv()
+        except self._zmq.error.Again:
+            raise ServerError(f"viewer server at {self.zmq_url} stopped answering") from None
+
+    def request_web_url(self) -> str:
+        self.socket.send(b"url")
+        return self._recv().decode("utf-8")
+
+    def send(self, command: Any) -> None:
+        import umsgpack
+
+        data = command.lower()
+        self.send_packed(data["type"], data.get("path", ""), umsgpack.packb(data))
+
+    def send_packed(self, cmd: str, path: str, packed: bytes) -> None:
+        self.socket.send_multipart([cmd.encode("utf-8"), path.encode("utf-8"), packed])
+        reply = self._recv()
+        if reply != b"ok":
+            raise ServerError(f"viewer server refused {cmd} {path}: {reply[:80]!r}")
+
+    def close(self) -> None:
+        self.socket.close(linger=0)
+
+
+# --------------------------------------------------------------------------------------------
+# Child side
+
+
+def _child_main(argv: list[str]) -> int:
+    import argparse
+    import contextlib
+    import ctypes
+    import socket
+
+    import tornado.httpserver
+    import tornado.ioloop
+    import tornado.netutil
+    import tornado.web
+    import zmq
+    from meshcat.servers import zmqserver
+    from meshcat.servers.tree import SceneTree
+    from zmq.eventloop.zmqstream import ZMQStream
+
+    parser = argparse.ArgumentParser(prog="needle_ompl.viz.server")
+    parser.add_argument("--token", required=True)
+    parser.add_argument("--parent-pid", type=int, required=True)
+    parser.add_argument("--port", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):  # die with the parent, even on SIGKILL
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() != args.parent_pid:
+        return 1
+
+    class IdHandler(tornado.web.RequestHandler):
+        def get(self) -> None:
+            self.set_header("Content-Type", "application/json")
+            self.write(json.dumps({"token": args.token, "pid": os.getpid()}))
+
+    class LoopbackBridge(zmqserver.ZMQWebSocketBridge):
+        """meshcat's bridge with both sockets on loopback, and set_control support."""
+
+        def __init__(self) -> None:  # noqa: D107 - replaces the parent's binding logic
+            self.host = LOOPBACK
+            self.websocket_pool = set()
+            self.app = self.make_app()
+            self.ioloop = tornado.ioloop.IOLoop.current()
+            sock = self.context.socket(zmq.REP)
+            zport = sock.bind_to_random_port(f"tcp://{LOOPBACK}")
+            self.zmq_socket, self.zmq_url = sock, f"tcp://{LOOPBACK}:{zport}"
+            self.zmq_stream = ZMQStream(sock)
+            self.zmq_stream.on_recv(self.handle_zmq)
+            sockets = tornado.netutil.bind_sockets(args.port, address=LOOPBACK, family=socket.AF_INET)
+            tornado.httpserver.HTTPServer(self.app).add_sockets(sockets)
+            self.fileserver_port = sockets[0].getsockname()[1]
+            self.web_url = f"http://{LOOPBACK}:{self.fileserver_port}/static/"
+            self.tree = SceneTree()
+
+        def make_app(self) -> tornado.web.Application:
+            return tornado.web.Application([
+                (r"/static/(.*)", zmqserver.StaticFileHandlerNoCache,
+                 {"path": zmqserver.VIEWER_ROOT, "default_filename": zmqserver.VIEWER_HTML}),
+                (ID_ROUTE, IdHandler),
+                (r"/", zmqserver.WebSocketHandler, {"bridge": self}),
+            ])
+
+        def handle_zmq(self, frames: list[bytes]) -> None:
+            if frames[0] == b"set_control" and len(frames) == 3:
+                apply_command(self.tree, "set_control", [], frames[2])
+                self.forward_to_websockets(frames)
+                self.zmq_socket.send(b"ok")
+            else:
+                super().handle_zmq(frames)
+
+    try:
+        bridge = LoopbackBridge()
+    except OSError as exc:
+        print(f"cannot listen on {LOOPBACK}:{args.port}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"ready": True, "pid": os.getpid(), "token": args.token,
+                      "zmq_url": bridge.zmq_url, "web_url": bridge.web_url}), flush=True)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)  # nobody reads these pipes any more: never block on them
+    os.dup2(devnull, 2)
+    loop = tornado.ioloop.IOLoop.current()
+
+    def watch_parent() -> None:
+        if os.getppid() != args.parent_pid:
+            loop.stop()
+
+    tornado.ioloop.PeriodicCallback(watch_parent, 500).start()
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        loop.asyncio_loop.add_signal_handler(sig, loop.stop)
+    loop.start()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(sys.argv[1:]))

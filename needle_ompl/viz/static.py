@@ -1,0 +1,156 @@
+"""Record a meshcat scene without a server and write it as one self-contained HTML file.
+
+:class:`RecordingWindow` stands in for meshcat's ZMQ window: every command is packed exactly
+as it would be sent and kept in a scene tree with the server's rules
+(:func:`needle_ompl.viz.server.apply_command`). :func:`commands` walks that tree in replay
+order, so the same recording can be replayed to a live server or embedded in a page.
+
+The page (:func:`html_page`) inlines meshcat's ``main.min.js`` (three.js included) and the
+commands as base64, decoded and applied synchronously in order: it works from ``file://``
+with no server, and, as on the live page, ``viewer`` is a global.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+from ..scene import Scene
+from .colours import PlanView
+from .meshcat_scene import BuiltScene, Markers, ViewOptions, build_scene
+from .server import CONTROLS_NODE, apply_command
+
+
+class RecordingWindow:
+    """A meshcat window that records packed commands in a scene tree instead of sending."""
+
+    def __init__(self) -> None:
+        from meshcat.servers.tree import SceneTree
+
+        self.tree = SceneTree()
+
+    def send(self, command: Any) -> None:
+        data = command.lower()
+        path = [p for p in str(data.get("path", "")).split("/") if p]
+        apply_command(self.tree, data["type"], path, pack(data))
+
+
+def pack(data: Any) -> bytes:
+    """msgpack bytes of a lowered meshcat command, as ``umsgpack.packb`` makes them.
+
+    Uses the C ``msgpack`` package when installed (10x faster on big meshes).
+    """
+    import umsgpack
+
+    try:
+        import msgpack
+    except ImportError:
+        return umsgpack.packb(data)
+
+    def ext(obj: Any) -> Any:
+        if isinstance(obj, umsgpack.Ext):
+            return msgpack.ExtType(obj.type, obj.data)
+        raise TypeError(f"cannot pack {type(obj).__name__}")
+
+    return msgpack.packb(data, default=ext, use_bin_type=True)
+
+
+def commands(tree: Any) -> Iterator[tuple[str, str, bytes]]:
+    """(type, path, packed) of every recorded command in replay order (meshcat's walk)."""
+
+    def walk(node: Any, path: tuple[str, ...]) -> Iterator[tuple[str, str, bytes]]:
+        where = "/" + "/".join(path)
+        if node.object is not None:
+            yield "set_object", where, node.object
+        kind = "set_control" if path == (CONTROLS_NODE,) else "set_property"
+        for prop in node.properties:
+            yield kind, where, prop
+        if node.transform is not None:
+            yield "set_transform", where, node.transform
+        if node.animation is not None:
+            yield "set_animation", where if path else "", node.animation
+        for name, child in node.items():
+            yield from walk(child, (*path, name))
+
+    yield from walk(tree, ())
+
+
+def record(views: Sequence[PlanView], scene: Scene | None = None, markers: Markers | None = None,
+           options: ViewOptions | None = None) -> tuple[RecordingWindow, BuiltScene]:
+    """Build the scene into a recorder; returns (recorder, what was drawn)."""
+    import meshcat
+
+    window = RecordingWindow()
+    vis = meshcat.Visualizer(window=window)
+    built = build_scene(vis, views, scene, markers, options)
+    return window, built
+
+
+def html_page(tree: Any, title: str = "needle-ompl") -> str:
+    """A standalone page replaying ``tree``: meshcat's viewer script plus the commands."""
+    from meshcat.servers.zmqserver import VIEWER_ROOT
+
+    script = (Path(VIEWER_ROOT) / "main.min.js").read_text()
+    blobs = ",\n".join('"' + base64.b64encode(data).decode("ascii") + '"' for _, _, data in commands(tree))
+    return f"""<!DOCTYPE html>
+<html>
+<head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>
+body {{ margin: 0; background: linear-gradient(#fbfbfd, #c9ced8); }}
+#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+</style>
+</head>
+<body>
+<div id="meshcat-pane"></div>
+<script>
+{script}
+</script>
+<script>
+var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+(function () {{
+  const commands = [
+{blobs}
+  ];
+  for (const b64 of commands) {{
+    const raw = atob(b64);
+    const bytes = new Uint8Array(raw.length);
+    for (let i = 0; i < raw.length; i++) bytes[i] = raw.charCodeAt(i);
+    viewer.handle_command_bytearray(bytes);
+  }}
+}})();
+</script>
+</body>
+</html>
+"""
+
+
+def write_atomic(path: str | Path, text: str, field: str = "--html") -> int:
+    """Write ``text`` through a temporary file in the same folder and rename; returns bytes."""
+    path = Path(path)
+    if not path.parent.exists():
+        raise InputError(field, "", f"directory {path.parent} does not exist")
+    data = text.encode("utf-8")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return len(data)
+
+
+def write_html(out: str | Path, views: Sequence[PlanView], scene: Scene | None = None,
+               markers: Markers | None = None, options: ViewOptions | None = None,
+               title: str = "needle-ompl") -> tuple[int, BuiltScene]:
+    """Record the scene and write the page atomically; returns (size in bytes, what was drawn)."""
+    window, built = record(views, scene, markers, options)
+    return write_atomic(out, html_page(window.tree, title)), built
