@@ -1,0 +1,295 @@
+"""Studies: the force planner against the length planner on many scenes, parallel and resumable.
+
+A study is a list of jobs (scene index, objective); both objectives of a scene use the same seed
+(``seed + index``), so their first solutions coincide (the paper's protocol) and only the
+threshold-lowering phase differs. Study kinds:
+
+- ``spheres``: scene i is :func:`random_spheres_scene` (``seed + i``);
+- ``scene``: one scene file planned ``runs`` times with seeds ``seed + i`` (the lung study).
+
+Files in the study folder:
+
+- ``study.json``: the study's definition (kind, envs, time, seed, planner, scene); ``--resume``
+  refuses a folder made by a different definition;
+- ``results.jsonl``: one JSON record per finished (scene, objective) run, appended by the parent
+  process only, each line written whole and fsync'ed, so an interrupted study (Ctrl-C, kill)
+  loses no finished run; a torn last line is cut off on resume and the run it held is redone.
+  Runs cut short by an interrupt are never recorded.
+
+Runs go to local worker processes (spawn; default one per core) or, with ``scheduler``, to a
+``dask.distributed`` cluster.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+
+OBJECTIVES = ("force", "length")
+RESULTS = "results.jsonl"
+STUDY = "study.json"
+STUDY_FORMAT = "needle-ompl/study"
+RECORD_FORMAT = "needle-ompl/study-run"
+
+
+@dataclass(frozen=True)
+class Study:
+    """What a study runs: ``envs`` scenes x both objectives, ``time`` seconds per run."""
+
+    kind: str
+    envs: int
+    time: float
+    seed: int = 0
+    planner: str = "rgrrt"
+    epsilon: float = 1e-4
+    scene: str | None = None
+
+    def jobs(self) -> list[tuple[int, str]]:
+        return [(i, obj) for i in range(self.envs) for obj in OBJECTIVES]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": STUDY_FORMAT, "version": 1, **asdict(self)}
+
+
+def check_study(study: Study) -> None:
+    """Reject a study that cannot run (one-line InputError naming the option)."""
+    if study.kind not in ("spheres", "scene"):
+        raise InputError("study", "kind", f"unknown study kind {study.kind!r}")
+    if study.envs < 1:
+        raise InputError("--envs", "", f"must be >= 1, got {study.envs}")
+    if not (math.isfinite(study.time) and study.time > 0):
+        raise InputError("--time", "", f"must be a positive number of seconds, got {study.time}")
+    if study.kind == "scene":
+        if study.scene is None:
+            raise InputError("--scene", "", "a scene study needs a scene file")
+        from . import scene as scene_mod
+
+        scene_mod.load(study.scene)  # validate once, in the parent
+
+
+def _scene_for(study: Study, index: int):
+    if study.kind == "spheres":
+        from .scenes.random_spheres import random_spheres_scene
+
+        return random_spheres_scene(study.seed + index)
+    from . import scene as scene_mod
+
+    return scene_mod.load(study.scene)
+
+
+def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
+    """Plan one (scene, objective) run and return its record (runs in a worker)."""
+    from .planning import plan, plan_to_dict
+
+    t0 = time.perf_counter()
+    scene = _scene_for(study, index)
+    seed = study.seed + index
+    result = plan(scene, objective, study.planner, study.time, seed, study.epsilon)
+    body = plan_to_dict(result)
+    keep = ("solved", "max_force", "length", "insertion_force", "shear_depth", "trace", "start",
+            "segments", "stats", "interrupted", "needle", "force_model")
+    return {"format": RECORD_FORMAT, "version": 1, "scene": index, "scene_name": scene.name,
+            "objective": objective, "planner": study.planner, "seed": seed, "time_budget": study.time,
+            **{k: body.get(k) for k in keep}, "wall_time": time.perf_counter() - t0}
+
+
+def _worker_init() -> None:
+    """Ignore Ctrl-C in workers (the parent stops the study), load the numba cache by planning
+    once, and leave without interpreter finalisation (where OMPL's nanobind bindings only print
+    spurious leak reports)."""
+    import atexit
+
+    from .planning import plan
+    from .scenes.random_spheres import random_spheres_scene
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    atexit.register(os._exit, 0)
+    plan(random_spheres_scene(0), "force", "rgrrt", 0.05, 0)
+
+
+def _remote_job(study_dict: dict[str, Any], index: int, objective: str) -> dict[str, Any]:
+    """Dask entry point (plain arguments pickle across interpreters)."""
+    return run_job(Study(**study_dict), index, objective)
+
+
+class ResultsFile:
+    """The study's append-only record file."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / RESULTS
+
+    def read(self, repair: bool = False) -> list[dict[str, Any]]:
+        """Every whole record; with ``repair``, cut a torn last line off the file."""
+        if not self.path.exists():
+            return []
+        data = self.path.read_bytes()
+        records, good = [], 0
+        for line in data.splitlines(keepends=True):
+            if not line.endswith(b"\n"):
+                break
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                break
+            if rec.get("format") != RECORD_FORMAT:
+                raise InputError(str(self.path), f"line {len(records) + 1}", "not a study-run record")
+            records.append(rec)
+            good += len(line)
+        if repair and good < len(data):
+            with open(self.path, "r+b") as fh:
+                fh.truncate(good)
+        return records
+
+    def append(self, record: dict[str, Any]) -> None:
+        line = (json.dumps(record, separators=(",", ":")) + "\n").encode()
+        with open(self.path, "ab") as fh:
+            fh.write(line)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def prepare(study: Study, folder: Path, resume: bool) -> list[tuple[int, str]]:
+    """Create or reopen the study folder; the jobs still to run."""
+    check_study(study)
+    folder.mkdir(parents=True, exist_ok=True)
+    spec = folder / STUDY
+    results = ResultsFile(folder)
+    if spec.exists():
+        old = json.loads(spec.read_text())
+        if not resume:
+            raise InputError(str(folder), "", "a study exists here; pass --resume to continue it")
+        mine = study.to_dict()
+        diff = [k for k in mine if old.get(k) != mine[k]]
+        if diff:
+            raise InputError(str(spec), diff[0], f"differs from this run ({old.get(diff[0])!r} vs "
+                             f"{mine[diff[0]]!r}); use another --out")
+    else:
+        tmp = spec.with_name(f".{STUDY}.tmp")
+        tmp.write_text(json.dumps(study.to_dict(), indent=1) + "\n")
+        tmp.replace(spec)
+    done = {(r["scene"], r["objective"]) for r in results.read(repair=True)}
+    return [j for j in study.jobs() if j not in done]
+
+
+def load_study(folder: Path) -> tuple[Study, list[dict[str, Any]]]:
+    """The study definition and its finished records."""
+    spec = folder / STUDY
+    if not spec.exists():
+        raise InputError(str(folder), "", f"no {STUDY} here: not a study folder")
+    obj = json.loads(spec.read_text())
+    if obj.get("format") != STUDY_FORMAT:
+        raise InputError(str(spec), "format", f"expected {STUDY_FORMAT!r}")
+    fields = {k: obj[k] for k in Study.__dataclass_fields__ if k in obj}
+    return Study(**fields), ResultsFile(folder).read()
+
+
+class Progress:
+    """A bar with ETA on a terminal, plain log lines (about every 5 %) otherwise."""
+
+    def __init__(self, total: int, done: int, stream=sys.stderr) -> None:
+        self.total, self.count, self.stream = total, done, stream
+        self.t0 = time.monotonic()
+        self.start = done
+        self.bar = None
+        if stream.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="run", file=stream, dynamic_ncols=True)
+        self._next_log = done
+
+    def update(self, record: dict[str, Any]) -> None:
+        self.count += 1
+        if self.bar is not None:
+            self.bar.update(1)
+            return
+        if self.count >= self._next_log or self.count == self.total:
+            rate = (time.monotonic() - self.t0) / max(1, self.count - self.start)
+            eta = rate * (self.total - self.count)
+            cost = record.get("max_force")
+            print(f"[{self.count}/{self.total}] scene {record['scene']} {record['objective']}: "
+                  f"{'unsolved' if cost is None else f'{cost:.3f} mN/mm'}; ETA {eta:.0f} s",
+                  file=self.stream, flush=True)
+            self._next_log = self.count + max(1, self.total // 20)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _local(study: Study, jobs: list[tuple[int, str]], workers: int) -> Iterator[dict[str, Any]]:
+    ctx = get_context("spawn")
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
+    pending: set[Future] = set()
+    queue = list(jobs)
+    try:
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:
+                pending.add(pool.submit(run_job, study, *queue.pop(0)))
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                yield fut.result()
+    finally:
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        unfinished = any(not f.done() for f in pending)
+        pool.shutdown(wait=not unfinished, cancel_futures=True)
+        if unfinished:  # interrupted: stop the runs in flight, their results would be dropped
+            for proc in procs:
+                proc.terminate()
+
+
+def _dask(study: Study, jobs: list[tuple[int, str]], address: str) -> Iterator[dict[str, Any]]:
+    from distributed import Client, as_completed
+
+    try:
+        client = Client(address, timeout=10)
+    except OSError as exc:
+        raise InputError("--scheduler", "", f"cannot reach the Dask scheduler at {address}: {exc}") from exc
+    futures = [client.submit(_remote_job, asdict(study), i, obj, pure=False) for i, obj in jobs]
+    try:
+        for fut in as_completed(futures):
+            yield fut.result()
+    finally:
+        client.cancel(futures)
+        client.close()
+
+
+def run_study(study: Study, folder: Path, *, resume: bool = False, workers: int | None = None,
+              scheduler: str | None = None, progress: bool = True,
+              on_record: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Run every job not yet in the results file; return all records (old and new).
+
+    KeyboardInterrupt propagates after the workers are stopped; finished runs stay recorded.
+    """
+    jobs = prepare(study, folder, resume)
+    results = ResultsFile(folder)
+    total = len(study.jobs())
+    bar = Progress(total, total - len(jobs)) if progress else None
+    if scheduler:
+        stream = _dask(study, jobs, scheduler)
+    else:
+        stream = _local(study, jobs, workers or os.cpu_count() or 1)
+    try:
+        for record in stream:
+            if record.get("interrupted"):
+                continue
+            results.append(record)
+            if bar is not None:
+                bar.update(record)
+            if on_record is not None:
+                on_record(record)
+    finally:
+        if bar is not None:
+            bar.close()
+    return results.read()
