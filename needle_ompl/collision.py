@@ -83,8 +83,35 @@ class ObstacleWorld(CollisionWorld):
         return out
 
 
+class WorldObstacle(Obstacle):
+    """An obstacle that brings its own world (a segmentation's distance field or meshes)."""
+
+    @abstractmethod
+    def world(self) -> CollisionWorld:
+        """The CollisionWorld of this obstacle alone (built once, then reused)."""
+
+
+class UnionWorld(CollisionWorld):
+    """Several worlds: clearance is their minimum; an arc is free if it is free in each."""
+
+    def __init__(self, worlds: Sequence[CollisionWorld]) -> None:
+        self.worlds = tuple(worlds)
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        return np.min([w.clearance(points) for w in self.worlds], axis=0)
+
+    def arc_free(self, p, R, kappa, phi, length, radius, spacing=CHECK_SPACING) -> bool:
+        return all(w.arc_free(p, R, kappa, phi, length, radius, spacing) for w in self.worlds)
+
+
 def world_for(obstacles: Sequence[Obstacle]) -> CollisionWorld:
-    """The fastest world for these obstacles: spheres only -> :class:`SphereWorld`."""
+    """The fastest world for these obstacles: spheres only -> :class:`SphereWorld`; each
+    :class:`WorldObstacle` brings its own world, joined with the others' in a UnionWorld."""
+    own = [o.world() for o in obstacles if isinstance(o, WorldObstacle)]
+    if own:
+        rest = [o for o in obstacles if not isinstance(o, WorldObstacle)]
+        worlds = own + ([world_for(rest)] if rest else [])
+        return worlds[0] if len(worlds) == 1 else UnionWorld(worlds)
     if all(isinstance(o, Sphere) for o in obstacles):
         return SphereWorld(np.array([o.center for o in obstacles]).reshape(-1, 3),
                            np.array([o.radius for o in obstacles]))

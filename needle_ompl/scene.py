@@ -6,7 +6,8 @@ Scene file (YAML or JSON; ``format: needle-ompl/scene``, version 1, both optiona
     insertion: {position: [x, y, z], tolerance: 0.5,          # tolerance optional (mm)
                 direction: [dx, dy, dz], max_angle: 0.5}       # optional cone (rad)
     target:    {position: [x, y, z], direction: [dx, dy, dz]}  # insertion direction at the tip
-    obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]
+    obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]   # or type: segmentation
+    tissue:    [{labels: [3], mu: 0.2, f_c: 40.0}, ...]        # optional, needs a segmentation
     force_model: shear-double          # a preset name, a parameter file, or the parameter object
     bounds:    {low: [x, y, z], high: [x, y, z]}                # optional
 
@@ -31,6 +32,7 @@ from . import params as params_mod
 from .errors import InputError
 from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
+from .scenes.segmentation import check_tissue  # importing it also registers ``type: segmentation``
 from .validate import mapping, no_unknown_keys, number, require, vector
 
 SCENE_FORMAT = "needle-ompl/scene"
@@ -91,7 +93,7 @@ class Scene:
 
 
 _TOP = {"format", "version", "name", "needle", "insertion", "target", "obstacles", "force_model",
-        "bounds", "description"}
+        "bounds", "description", "tissue"}
 
 
 def default_bounds(insertion: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -143,8 +145,10 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
             raise InputError(source, "bounds", "high must exceed low on every axis")
     else:
         low, high = default_bounds(insertion, target)
+    extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
     scene = Scene(needle, insertion, target, direction / np.linalg.norm(direction), obstacles, model,
-                  low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source)
+                  low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source,
+                  extra)
     check_feasible(scene)
     return scene
 
