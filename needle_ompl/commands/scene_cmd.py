@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 from pathlib import Path
+from typing import Any
 
 from .. import scene as scene_mod
 from ..errors import InputError
 
 NAME = "scene"
-HELP = "generate a scene file (random-spheres)"
+HELP = "generate a scene file (random-spheres, from-segmentation, lung-phantom)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,6 +22,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rs.add_argument("--force-model", default="shear-double", help="preset name")
     rs.add_argument("--out", required=True, metavar="SCENE.yaml")
     rs.set_defaults(make=_random_spheres)
+    fs = sub.add_parser("from-segmentation", help="a scene from a label-map image (NIfTI or NRRD); "
+                        "coordinates in the image's world frame (RAS mm)")
+    fs.add_argument("image", help="label map (.nii, .nii.gz, .nrrd, .nhdr)")
+    fs.add_argument("--obstacle-labels", required=True, metavar="L,L,...")
+    fs.add_argument("--tissue-labels", metavar="L:MU:F_C,...",
+                    help="tissue per label (mu, f_c); labels may be joined with + (3+4:0.2:40)")
+    fs.add_argument("--insertion", required=True, metavar="X,Y,Z")
+    fs.add_argument("--target", required=True, metavar="X,Y,Z")
+    fs.add_argument("--target-direction", required=True, metavar="DX,DY,DZ")
+    fs.add_argument("--needle-from", metavar="SCENE.yaml", help="take needle and force model from this scene")
+    fs.add_argument("--representation", default="distance_field", choices=("distance_field", "mesh"))
+    fs.add_argument("--out", required=True, metavar="SCENE.yaml")
+    fs.set_defaults(make=_from_segmentation)
+    lp = sub.add_parser("lung-phantom", help="the procedural lung phantom: label-map NIfTI + scene")
+    lp.add_argument("--seed", type=int, required=True)
+    lp.add_argument("--out", required=True, metavar="DIR")
+    lp.set_defaults(emit=_lung_phantom)
 
 
 def _random_spheres(args: argparse.Namespace) -> scene_mod.Scene:
@@ -32,7 +52,78 @@ def _random_spheres(args: argparse.Namespace) -> scene_mod.Scene:
     return random_spheres_scene(args.seed, force_model=args.force_model)
 
 
+def _numbers(flag: str, text: str, size: int | None = None) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(flag, "", f"expected comma-separated numbers, got {text!r}") from None
+    if size is not None and len(values) != size:
+        raise InputError(flag, "", f"expected {size} numbers, got {text!r}")
+    return values
+
+
+def _labels(flag: str, text: str, sep: str = ",") -> list[int]:
+    try:
+        return [int(v) for v in text.split(sep)]
+    except ValueError:
+        raise InputError(flag, "", f"expected integer labels, got {text!r}") from None
+
+
+def _tissue(text: str) -> list[dict[str, Any]]:
+    out = []
+    for item in text.split(","):
+        parts = item.split(":")
+        if len(parts) != 3:
+            raise InputError("--tissue-labels", "", f"expected LABEL:MU:F_C, got {item!r}")
+        mu, f_c = _numbers("--tissue-labels", f"{parts[1]},{parts[2]}", 2)
+        out.append({"labels": _labels("--tissue-labels", parts[0], "+"), "mu": mu, "f_c": f_c})
+    return out
+
+
+def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
+    from ..scenes.segmentation import read_label_map
+
+    out = Path(args.out)
+    image = Path(args.image)
+    low, high = read_label_map(image).bounds()
+    insertion = _numbers("--insertion", args.insertion, 3)
+    target = _numbers("--target", args.target, 3)
+    obj: dict[str, Any] = {
+        "format": scene_mod.SCENE_FORMAT, "version": 1, "name": out.stem,
+        "insertion": {"position": insertion, "tolerance": 0.5},
+        "target": {"position": target, "direction": _numbers("--target-direction", args.target_direction, 3)},
+        "obstacles": [{"type": "segmentation",
+                       "image": os.path.relpath(image.resolve(), out.parent.resolve()),
+                       "labels": _labels("--obstacle-labels", args.obstacle_labels),
+                       "representation": args.representation}],
+        "bounds": {"low": [min(v) - 5.0 for v in zip(low, insertion, target, strict=True)],
+                   "high": [max(v) + 5.0 for v in zip(high, insertion, target, strict=True)]},
+    }
+    if args.tissue_labels:
+        obj["tissue"] = _tissue(args.tissue_labels)
+    if args.needle_from:
+        donor = scene_mod.load(args.needle_from)
+        obj["needle"] = dataclasses.asdict(donor.needle)
+        obj["force_model"] = donor.force_model.to_dict()
+    return scene_mod.from_dict(obj, str(out), out.parent)
+
+
+def _lung_phantom(args: argparse.Namespace) -> int:
+    from ..scenes.lung_phantom import write_phantom
+
+    if args.seed < 0:
+        raise InputError("--seed", "", f"must be >= 0, got {args.seed}")
+    out = Path(args.out)
+    if not out.is_dir():
+        raise InputError("--out", "", f"directory {out} does not exist")
+    path = write_phantom(args.seed, out)
+    print(f"wrote {path} and {path.parent / 'lung_phantom.nii.gz'}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "emit", None) is not None:
+        return args.emit(args)
     out = Path(args.out)
     if not out.parent.exists():
         raise InputError("--out", "", f"directory {out.parent} does not exist")
