@@ -205,6 +205,8 @@ def test_live_viewer_shows_the_coloured_needle(page, live_url, tmp_path):
     assert live_url.startswith("http://127.0.0.1:")
     page.goto(live_url)
     check_viewer(page, tmp_path)
+    # the page came with the scene inline and keeps a websocket open for later changes
+    page.wait_for_function("() => viewer.connection && viewer.connection.readyState === 1")
 
 
 def test_static_html_works_from_file_without_a_server(page, static_html, tmp_path):

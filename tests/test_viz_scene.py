@@ -12,7 +12,7 @@ from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.errors import InputError
 from needle_ompl.obstacles import Sphere
-from needle_ompl.viz import colours, meshcat_scene, shapes, static
+from needle_ompl.viz import colours, meshcat_scene, page, shapes, static
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "scenes" / "default.yaml"
@@ -89,7 +89,7 @@ def test_embedded_colormaps_match_matplotlib():
 def test_recorded_scene_has_every_object_and_the_sentinel_last(views):
     scene = scene_mod.load(DEFAULT)
     window, built = static.record(views, scene, options=meshcat_scene.ViewOptions(frames=10))
-    cmds = list(static.commands(window.tree))
+    cmds = list(page.commands(window.tree))
     paths = {p for _, p, _ in cmds}
     keys = [meshcat_scene.plan_key(i, v) for i, v in enumerate(views)]
     expected = {f"/meshcat/obstacles/{i:03d}_sphere" for i in range(len(scene.obstacles))}

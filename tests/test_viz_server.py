@@ -110,8 +110,56 @@ def test_server_listens_on_loopback_only(server):
 def test_server_answers_with_its_identity(server):
     with urllib.request.urlopen(f"http://{LOOPBACK}:{server.web_port}{ID_ROUTE}", timeout=10) as resp:
         ident = json.loads(resp.read())
-    assert ident == {"token": server.token, "pid": server.pid}
+    assert ident == {"token": server.token, "pid": server.pid, "version": 0}
     server.verify()
+
+
+def scene_version(srv: ViewerServer) -> int:
+    with urllib.request.urlopen(f"http://{LOOPBACK}:{srv.web_port}{ID_ROUTE}", timeout=10) as resp:
+        return int(json.loads(resp.read())["version"])
+
+
+def websocket_messages(srv: ViewerServer, query: str, quiet: float = 1.0) -> list[bytes]:
+    """What a browser's websocket ``ws://.../?QUERY`` receives until ``quiet`` s of silence."""
+    import asyncio
+
+    import tornado.websocket
+
+    async def receive() -> list[bytes]:
+        ws = await tornado.websocket.websocket_connect(f"ws://{LOOPBACK}:{srv.web_port}/?{query}")
+        got = []
+        try:
+            while (msg := await asyncio.wait_for(ws.read_message(), quiet)) is not None:
+                got.append(msg)
+        except TimeoutError:
+            pass
+        ws.close()
+        return got
+
+    return asyncio.run(receive())
+
+
+def test_page_carries_the_scene_and_the_websocket_only_what_it_lacks(server):
+    import umsgpack
+
+    from needle_ompl.viz.server import ZmqWindow
+
+    client = ZmqWindow(server.zmq_url)
+    try:
+        for name in ("Grid", "Axes"):
+            cmd = {"type": "set_property", "path": f"/{name}", "property": "visible", "value": False}
+            client.send_packed("set_property", cmd["path"], umsgpack.packb(cmd))
+    finally:
+        client.close()
+    version = scene_version(server)
+    assert version == 2
+    with urllib.request.urlopen(server.web_url, timeout=10) as resp:
+        page = resp.read().decode()
+    assert f"/?v={version}" in page and page.count('"') > 4 and "handle_command_bytearray" in page
+    assert websocket_messages(server, f"v={version}") == []  # the page already has it all
+    stale = websocket_messages(server, f"v={version - 1}")
+    assert [umsgpack.unpackb(m)["path"] for m in stale] == ["/Grid", "/Axes"]
+    assert len(websocket_messages(server, "")) == 2  # meshcat's own page: the full replay
 
 
 def test_a_busy_port_is_an_error_never_another_port(server, plan_file):

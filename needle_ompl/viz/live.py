@@ -20,8 +20,9 @@ from typing import Any, TextIO
 from ..scene import Scene
 from .colours import PlanView, plan_views
 from .meshcat_scene import BuiltScene, Markers, ViewOptions
+from .page import commands
 from .server import ServerError, ViewerServer, ZmqWindow
-from .static import commands, record
+from .static import record
 
 
 class LiveViewer:

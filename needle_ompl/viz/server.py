@@ -8,14 +8,17 @@ talking to a stale server), and is only cleaned up by an ``atexit`` hook. This m
   server (HTTP + websocket) and ZMQ socket are bound to ``127.0.0.1`` only, on ports the
   kernel picks (or a ``--port`` the user asks for: busy means an error, never another port);
 - the child prints one JSON line ``{"ready": true, "pid", "token", "zmq_url", "web_url"}`` and
-  answers ``GET /needle-ompl/id`` with its pid and token, so :meth:`ViewerServer.start`
+  answers ``GET /needle-ompl/id`` with its pid, token and scene version, so :meth:`ViewerServer.start`
   checks it is talking to the process it started, and refuses anything else;
 - the child exits when its parent dies (``PR_SET_PDEATHSIG`` on Linux, plus a parent-pid
   watch every 0.5 s), on SIGTERM/SIGINT, and :meth:`ViewerServer.stop` kills it; every live
   server is also stopped at interpreter exit.
 
 It also stores meshcat's ``set_control`` commands (GUI buttons), which the stock server
-rejects, so they replay to every browser that connects.
+rejects, so they replay to every browser that connects, and serves the page ``/static/``
+with the scene inline (:func:`needle_ompl.viz.page.html_page`): the browser builds it in one
+go, then its websocket (``/?v=<scene version>``) gets only later changes, or the whole scene
+again if it changed in between.
 """
 
 from __future__ import annotations
@@ -33,8 +36,6 @@ import urllib.request
 from typing import Any
 
 LOOPBACK = "127.0.0.1"
-CONTROLS_NODE = "needle_ompl_controls"
-"""Top-level scene-tree node whose properties hold ``set_control`` commands, in order."""
 ID_ROUTE = "/needle-ompl/id"
 
 _LIVE: set[ViewerServer] = set()
@@ -42,37 +43,6 @@ _LIVE: set[ViewerServer] = set()
 
 class ServerError(RuntimeError):
     """The viewer server could not be started or is not the process we started."""
-
-
-def apply_command(tree: Any, cmd: str, path: list[str], data: bytes) -> None:
-    """Record one packed meshcat command in a ``meshcat.servers.tree`` scene tree.
-
-    The same rules as meshcat's server (set_object resets the node's properties; delete of
-    the root clears everything), plus ``set_control`` kept under :data:`CONTROLS_NODE`.
-    Walking the tree (``meshcat.servers.tree.walk``) replays the scene in order.
-    """
-    from meshcat.servers.tree import find_node
-
-    if cmd == "set_control":
-        find_node(tree, [CONTROLS_NODE]).properties.append(data)
-    elif cmd == "set_transform":
-        find_node(tree, path).transform = data
-    elif cmd == "set_object":
-        node = find_node(tree, path)
-        node.object = data
-        node.properties = []
-    elif cmd == "set_property":
-        find_node(tree, path).properties.append(data)
-    elif cmd == "set_animation":
-        find_node(tree, path).animation = data
-    elif cmd == "delete":
-        if path:
-            find_node(tree, path[:-1]).pop(path[-1], None)
-        else:
-            tree.clear()
-            tree.object, tree.properties, tree.transform, tree.animation = None, [], None, None
-    else:
-        raise ValueError(f"unknown meshcat command {cmd!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -265,6 +235,8 @@ def _child_main(argv: list[str]) -> int:
     from meshcat.servers.tree import SceneTree
     from zmq.eventloop.zmqstream import ZMQStream
 
+    from .page import SCENE_COMMANDS, apply_command, commands, html_page
+
     parser = argparse.ArgumentParser(prog="needle_ompl.viz.server")
     parser.add_argument("--token", required=True)
     parser.add_argument("--parent-pid", type=int, required=True)
@@ -280,13 +252,34 @@ def _child_main(argv: list[str]) -> int:
     class IdHandler(tornado.web.RequestHandler):
         def get(self) -> None:
             self.set_header("Content-Type", "application/json")
-            self.write(json.dumps({"token": args.token, "pid": os.getpid()}))
+            self.write(json.dumps({"token": args.token, "pid": os.getpid(), "version": bridge.version}))
+
+    class PageHandler(tornado.web.RequestHandler):
+        """The viewer page with the current scene inline (see page.html_page)."""
+
+        def initialize(self, bridge: LoopbackBridge) -> None:
+            self.bridge = bridge
+
+        def get(self) -> None:
+            self.set_header("Cache-Control", "no-store")
+            self.write(html_page(self.bridge.tree, "needle-ompl viewer", self.bridge.version))
+
+    class SceneSocket(zmqserver.WebSocketHandler):
+        """meshcat's websocket; a page already holding the current version gets no replay."""
+
+        def open(self) -> None:
+            self.bridge.websocket_pool.add(self)
+            if self.get_argument("v", None) != str(self.bridge.version):
+                self.bridge.send_scene(self)
 
     class LoopbackBridge(zmqserver.ZMQWebSocketBridge):
-        """meshcat's bridge with both sockets on loopback, and set_control support."""
+        """meshcat's bridge with both sockets on loopback, set_control support, and the
+        scene served inline with the page (one synchronous replay instead of one websocket
+        message per command, each followed by a redraw)."""
 
         def __init__(self) -> None:  # noqa: D107 - replaces the parent's binding logic
             self.host = LOOPBACK
+            self.version = 0
             self.websocket_pool = set()
             self.app = self.make_app()
             self.ioloop = tornado.ioloop.IOLoop.current()
@@ -303,13 +296,20 @@ def _child_main(argv: list[str]) -> int:
 
         def make_app(self) -> tornado.web.Application:
             return tornado.web.Application([
+                (r"/static/(?:index\.html)?", PageHandler, {"bridge": self}),
                 (r"/static/(.*)", zmqserver.StaticFileHandlerNoCache,
                  {"path": zmqserver.VIEWER_ROOT, "default_filename": zmqserver.VIEWER_HTML}),
                 (ID_ROUTE, IdHandler),
-                (r"/", zmqserver.WebSocketHandler, {"bridge": self}),
+                (r"/", SceneSocket, {"bridge": self}),
             ])
 
+        def send_scene(self, websocket: Any) -> None:
+            for _, _, data in commands(self.tree):
+                websocket.write_message(data, binary=True)
+
         def handle_zmq(self, frames: list[bytes]) -> None:
+            if frames[0].decode("utf-8", "replace") in SCENE_COMMANDS:
+                self.version += 1
             if frames[0] == b"set_control" and len(frames) == 3:
                 apply_command(self.tree, "set_control", [], frames[2])
                 self.forward_to_websockets(frames)

@@ -2,21 +2,19 @@
 
 :class:`RecordingWindow` stands in for meshcat's ZMQ window: every command is packed exactly
 as it would be sent and kept in a scene tree with the server's rules
-(:func:`needle_ompl.viz.server.apply_command`). :func:`commands` walks that tree in replay
-order, so the same recording can be replayed to a live server or embedded in a page.
+(:func:`needle_ompl.viz.page.apply_command`), so the same recording can be replayed to a live
+server (:func:`needle_ompl.viz.page.commands`) or embedded in a page.
 
-The page (:func:`html_page`) inlines meshcat's ``main.min.js`` (three.js included) and the
-commands as base64, decoded and applied synchronously in order: it works from ``file://``
+:func:`write_html` writes that page (:func:`needle_ompl.viz.page.html_page`): meshcat's
+``main.min.js`` (three.js included) and the commands inline, so it works from ``file://``
 with no server, and, as on the live page, ``viewer`` is a global.
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import os
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +22,7 @@ from ..errors import InputError
 from ..scene import Scene
 from .colours import PlanView
 from .meshcat_scene import BuiltScene, Markers, ViewOptions, build_scene
-from .server import CONTROLS_NODE, apply_command
+from .page import apply_command, html_page
 
 
 class RecordingWindow:
@@ -61,26 +59,6 @@ def pack(data: Any) -> bytes:
     return msgpack.packb(data, default=ext, use_bin_type=True)
 
 
-def commands(tree: Any) -> Iterator[tuple[str, str, bytes]]:
-    """(type, path, packed) of every recorded command in replay order (meshcat's walk)."""
-
-    def walk(node: Any, path: tuple[str, ...]) -> Iterator[tuple[str, str, bytes]]:
-        where = "/" + "/".join(path)
-        if node.object is not None:
-            yield "set_object", where, node.object
-        kind = "set_control" if path == (CONTROLS_NODE,) else "set_property"
-        for prop in node.properties:
-            yield kind, where, prop
-        if node.transform is not None:
-            yield "set_transform", where, node.transform
-        if node.animation is not None:
-            yield "set_animation", where if path else "", node.animation
-        for name, child in node.items():
-            yield from walk(child, (*path, name))
-
-    yield from walk(tree, ())
-
-
 def record(views: Sequence[PlanView], scene: Scene | None = None, markers: Markers | None = None,
            options: ViewOptions | None = None) -> tuple[RecordingWindow, BuiltScene]:
     """Build the scene into a recorder; returns (recorder, what was drawn)."""
@@ -90,44 +68,6 @@ def record(views: Sequence[PlanView], scene: Scene | None = None, markers: Marke
     vis = meshcat.Visualizer(window=window)
     built = build_scene(vis, views, scene, markers, options)
     return window, built
-
-
-def html_page(tree: Any, title: str = "needle-ompl") -> str:
-    """A standalone page replaying ``tree``: meshcat's viewer script plus the commands."""
-    from meshcat.servers.zmqserver import VIEWER_ROOT
-
-    script = (Path(VIEWER_ROOT) / "main.min.js").read_text()
-    blobs = ",\n".join('"' + base64.b64encode(data).decode("ascii") + '"' for _, _, data in commands(tree))
-    return f"""<!DOCTYPE html>
-<html>
-<head><meta charset="utf-8"><title>{html.escape(title)}</title>
-<style>
-body {{ margin: 0; background: linear-gradient(#fbfbfd, #c9ced8); }}
-#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
-</style>
-</head>
-<body>
-<div id="meshcat-pane"></div>
-<script>
-{script}
-</script>
-<script>
-var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-(function () {{
-  const commands = [
-{blobs}
-  ];
-  for (const b64 of commands) {{
-    const raw = atob(b64);
-    const bytes = new Uint8Array(raw.length);
-    for (let i = 0; i < raw.length; i++) bytes[i] = raw.charCodeAt(i);
-    viewer.handle_command_bytearray(bytes);
-  }}
-}})();
-</script>
-</body>
-</html>
-"""
 
 
 def write_atomic(path: str | Path, text: str, field: str = "--html") -> int:
