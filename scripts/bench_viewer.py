@@ -15,7 +15,7 @@
 
 Targets: first render < 3 s, HTML < 5 MB. With ``--shots DIR`` it also writes
 ``DIR/view_default.png`` (both plans, coloured by f_perp) and ``DIR/view_animation.png``
-(the insertion animation halfway) of the default scene.
+(the insertion animation, tip at 3/4 depth) of the default scene.
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ def screenshots(chromium, plans: list[Path], folder: Path) -> list[Path]:
         page.goto(html.as_uri())
         browser.wait_for_scene(page)
         browser.screenshot(page, folder / "view_default.png")
-        browser.seek_animation(page, 2.0)
+        browser.seek_animation(page, 3.0)  # of about 4 s: the tip at three quarters depth
         browser.screenshot(page, folder / "view_animation.png")
     finally:
         context.close()

@@ -227,3 +227,18 @@ def test_view_command_takes_its_server_down(plan_file, how):
             proc.wait()
         proc.stdout.close()
         proc.stderr.close()
+
+
+def test_plan_view_opens_the_viewer_and_ctrl_c_ends_both():
+    proc, url = browser.start_cli(["plan", str(DEFAULT), "--time", "0.3", "--view"], timeout=180)
+    try:
+        pid = server_pid(url)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)  # (stdout up to the URL was read by start_cli)
+        assert proc.returncode == 0, err
+        assert b"Traceback" not in err and b"error" not in err
+        assert process_gone(pid)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()

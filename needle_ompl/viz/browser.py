@@ -109,29 +109,31 @@ def screenshot(page: Any, path: str | Path | None = None) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
-def start_view(plans: Sequence[str | Path], *extra: str, timeout: float = 60.0,
-               env: dict[str, str] | None = None) -> tuple[subprocess.Popen, str]:
-    """Run ``needle-ompl view PLANS --no-browser EXTRA`` (its own session, so a test can signal
-    its process group like a terminal's Ctrl-C); returns (process, URL) once it printed the URL.
-
-    Raises RuntimeError (after killing it) if no URL appears within ``timeout`` seconds.
+def start_cli(args: Sequence[str], timeout: float = 60.0) -> tuple[subprocess.Popen, str]:
+    """Run ``needle-ompl ARGS`` in its own session (so a caller can signal its process group
+    like a terminal's Ctrl-C) without a display; returns (process, URL) once it printed the
+    viewer's URL. Raises RuntimeError (after killing it) if none appears within ``timeout`` s.
     """
-    args = [sys.executable, "-m", "needle_ompl.cli", "view", *map(str, plans), "--no-browser", *extra]
-    proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, start_new_session=True, env=env)
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "BROWSER")}
+    proc = subprocess.Popen([sys.executable, "-m", "needle_ompl.cli", *args], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
     assert proc.stdout is not None
     deadline = time.monotonic() + timeout
-    line = b""
-    while not line.endswith(b"\n") and time.monotonic() < deadline and proc.poll() is None:
+    out = b""
+    chunk = b"..."
+    while (match := re.search(rb"http://127\.0\.0\.1:\d+/static/", out)) is None:
+        if not chunk or time.monotonic() > deadline:  # end of output, or too late
+            proc.kill()
+            _, err = proc.communicate()
+            raise RuntimeError(f"needle-ompl printed no viewer URL: {out!r} {err.decode(errors='replace')}")
         ready, _, _ = select.select([proc.stdout], [], [], 0.05)
         if ready:
             chunk = os.read(proc.stdout.fileno(), 4096)
-            if not chunk:
-                break
-            line += chunk
-    match = re.search(rb"http://127\.0\.0\.1:\d+/static/", line)
-    if match is None:
-        proc.kill()
-        _, err = proc.communicate()
-        raise RuntimeError(f"needle-ompl view printed no URL: {line!r} {err.decode(errors='replace')}")
+            out += chunk
     return proc, match.group().decode()
+
+
+def start_view(plans: Sequence[str | Path], *extra: str,
+               timeout: float = 60.0) -> tuple[subprocess.Popen, str]:
+    """``needle-ompl view PLANS --no-browser EXTRA`` via :func:`start_cli`."""
+    return start_cli(["view", *map(str, plans), "--no-browser", *extra], timeout)

@@ -11,8 +11,9 @@ talking to a stale server), and is only cleaned up by an ``atexit`` hook. This m
   answers ``GET /needle-ompl/id`` with its pid, token and scene version, so :meth:`ViewerServer.start`
   checks it is talking to the process it started, and refuses anything else;
 - the child exits when its parent dies (``PR_SET_PDEATHSIG`` on Linux, plus a parent-pid
-  watch every 0.5 s), on SIGTERM/SIGINT, and :meth:`ViewerServer.stop` kills it; every live
-  server is also stopped at interpreter exit.
+  watch every 0.5 s), on SIGTERM/SIGHUP, and :meth:`ViewerServer.stop` kills it; every live
+  server is also stopped at interpreter exit. It ignores SIGINT: a terminal's Ctrl-C reaches
+  the whole process group, and the parent, not the child, decides when the server stops.
 
 It also stores meshcat's ``set_control`` commands (GUI buttons), which the stock server
 rejects, so they replay to every browser that connects, and serves the page ``/static/``
@@ -35,13 +36,15 @@ import time
 import urllib.request
 from typing import Any
 
+from ..errors import NeedleOmplError
+
 LOOPBACK = "127.0.0.1"
 ID_ROUTE = "/needle-ompl/id"
 
 _LIVE: set[ViewerServer] = set()
 
 
-class ServerError(RuntimeError):
+class ServerError(NeedleOmplError, RuntimeError):
     """The viewer server could not be started or is not the process we started."""
 
 
@@ -243,6 +246,9 @@ def _child_main(argv: list[str]) -> int:
     parser.add_argument("--port", type=int, default=0)
     args = parser.parse_args(argv)
 
+    # Ctrl-C in a terminal signals the whole process group: the parent handles it and stops
+    # this child, which must not die first (the parent would see a crashed server)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):  # die with the parent, even on SIGKILL
             ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -334,7 +340,7 @@ def _child_main(argv: list[str]) -> int:
             loop.stop()
 
     tornado.ioloop.PeriodicCallback(watch_parent, 500).start()
-    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+    for sig in (signal.SIGTERM, signal.SIGHUP):
         loop.asyncio_loop.add_signal_handler(sig, loop.stop)
     loop.start()
     return 0
