@@ -149,6 +149,18 @@ class DictBall:
         return {"type": "sphere", "center": [-20.0, 0.0, 40.0], "radius": 3.0}
 
 
+class MeshWorldObstacle:
+    """An obstacle bringing its own triangle-mesh collision world (as segmentations do)."""
+
+    def world(self):
+        import trimesh
+
+        from needle_ompl.mesh_world import MeshWorld
+
+        ball = trimesh.creation.icosphere(subdivisions=1, radius=4.0)
+        return MeshWorld(np.asarray(ball.vertices), np.asarray(ball.faces), ball.contains)
+
+
 def test_obstacle_shapes_are_found_generically():
     blob = shapes.obstacle_shape(Blob())
     assert isinstance(blob, shapes.Mesh) and blob.faces.shape == (320, 3)
@@ -157,6 +169,8 @@ def test_obstacle_shapes_are_found_generically():
     assert isinstance(ball, shapes.Ball) and ball.radius == 3.0
     assert isinstance(shapes.obstacle_shape(Sphere(np.zeros(3), 2.0)), shapes.Ball)
     assert shapes.obstacle_shape(object()) is None
+    walled = shapes.obstacle_shape(MeshWorldObstacle())
+    assert isinstance(walled, shapes.Mesh) and len(walled.faces) == 80
     bad = type("Bad", (), {"vertices": np.zeros((3, 3)), "faces": np.array([[0, 1, 7]])})()
     assert shapes.obstacle_shape(bad) is None
 

@@ -8,7 +8,9 @@ asking :func:`obstacle_shape` for one of two primitives. It tries, in this order
    ``vertices`` (V,3) and ``faces`` (F,3)) -> :class:`Mesh`;
 3. ``vertices`` and ``faces`` attributes -> :class:`Mesh`;
 4. ``to_dict()`` (the scene-file form) holding ``type: sphere`` with ``center`` and
-   ``radius``, or inline ``vertices`` and ``faces`` -> :class:`Ball` / :class:`Mesh`.
+   ``radius``, or inline ``vertices`` and ``faces`` -> :class:`Ball` / :class:`Mesh`;
+5. ``world()`` (an obstacle bringing its own collision world) whose world has ``vertices``
+   and ``faces`` (a triangle-mesh world) -> :class:`Mesh`.
 
 Anything else (or malformed data) gives None: the obstacle is not drawn.
 """
@@ -86,4 +88,8 @@ def obstacle_shape(obstacle: Any) -> Shape | None:
             return _ball(d["center"], d["radius"])
         if "vertices" in d and "faces" in d:
             return _mesh(d["vertices"], d["faces"])
+    if callable(getattr(obstacle, "world", None)):
+        world = obstacle.world()
+        if hasattr(world, "vertices") and hasattr(world, "faces"):
+            return _mesh(world.vertices, world.faces)
     return None
