@@ -33,14 +33,14 @@ WINDOW = (5000, 6000)
 
 def _run(job: tuple[int, str, float, float]) -> dict:
     """One (scene, planner) run in a worker: the force planner with a sampling termination check."""
-    from needle_ompl.planners.bottleneck import BottleneckPlanner
-    from needle_ompl.scenes.random_spheres import random_spheres_scene
     from ompl import base as ob
     from ompl import util as ou
 
     from needle_ompl import plugins
+    from needle_ompl.planners.bottleneck import BottleneckPlanner
     from needle_ompl.planning import seed_ompl
     from needle_ompl.problem import NeedleProblem
+    from needle_ompl.scenes.random_spheres import random_spheres_scene
 
     seed, kind, budget, long_budget = job
     name = "rgrrt" if kind == RATE else kind

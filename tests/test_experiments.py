@@ -74,7 +74,8 @@ def test_study_summary_matches_an_independent_recount(tmp_path):
         assert (out / "example.png").stat().st_size > 10_000
     # the report regenerates the same summary from the results alone
     (out / "summary.json").unlink()
-    rep = subprocess.run([*CLI, "experiment", "report", str(out)], capture_output=True, text=True, timeout=120)
+    rep = subprocess.run([*CLI, "experiment", "report", str(out)], capture_output=True, text=True,
+                         timeout=120)
     assert rep.returncode == 0, rep.stderr
     assert json.loads((out / "summary.json").read_text())["force_ratio"] == summary["force_ratio"]
 
@@ -91,7 +92,8 @@ def _wait_for_lines(path: Path, n: int, proc: subprocess.Popen, timeout: float =
 
 def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     out = tmp_path / "study"
-    args = [*CLI, "experiment", "spheres", "--envs", "4", "--time", "0.4", "--workers", "1", "--out", str(out)]
+    args = [*CLI, "experiment", "spheres", "--envs", "4", "--time", "0.4", "--workers", "1",
+            "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     _wait_for_lines(out / RESULTS, 3, proc)
     os.killpg(proc.pid, signal.SIGKILL)
@@ -114,7 +116,8 @@ def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
 
 def test_ctrl_c_keeps_finished_runs_and_exits_130(tmp_path):
     out = tmp_path / "study"
-    args = [*CLI, "experiment", "spheres", "--envs", "5", "--time", "0.5", "--workers", "1", "--out", str(out)]
+    args = [*CLI, "experiment", "spheres", "--envs", "5", "--time", "0.5", "--workers", "1",
+            "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     _wait_for_lines(out / RESULTS, 2, proc)
     os.killpg(proc.pid, signal.SIGINT)

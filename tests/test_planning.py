@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from needle_ompl.scenes.random_spheres import random_spheres_scene
 from plancheck import check_plan
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.scenes.random_spheres import random_spheres_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "scenes" / "default.yaml"
