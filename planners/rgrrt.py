@@ -36,7 +36,8 @@ DEFAULT_STEP = 10.0
 DEFAULT_GOAL_BIAS = 0.1
 DEFAULT_ITERATION_LIMIT = 10_000
 RESTART_GROWTH = 1.05
-_BATCH = 4096
+_BATCH = 256
+"""Samples drawn at a time (one batch per termination check; small, so a first solution is cheap)."""
 
 
 class RGRRT(ob.Planner):
