@@ -47,7 +47,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares, nnls
 
 from . import force
 from .errors import InputError
@@ -261,6 +260,8 @@ def active_bounds(theta: np.ndarray, model: str, tol: float = 1e-3) -> tuple[str
 
 
 def _solve(fun, starts: list[np.ndarray], model: str, **kw):
+    from scipy.optimize import least_squares
+
     lo, hi = bounds(model)
     best, nfev = None, 0
     for th0 in starts:
@@ -273,6 +274,8 @@ def _solve(fun, starts: list[np.ndarray], model: str, **kw):
 
 def _force_start(design: ForceDesign, model: str) -> np.ndarray:
     """Best grid point in mu (per set) with F_p and f_c from non-negative linear least squares."""
+    from scipy.optimize import nnls
+
     grid = np.geomspace(1e-4, 10.0, 13)
     terms = [design.unit_terms(m) for m in grid]
     best, best_v = math.inf, None

@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION, ForceParams
 
@@ -353,6 +352,8 @@ def shear_depth(kappa, length, params: ForceParams, f_shear: float,
     depth (brentq brackets it); it may jump at a join where the parameter set changes (then
     the join is the depth); at depth 0+ it is already kappa_1 F_p.
     """
+    from scipy.optimize import brentq
+
     kappa = np.asarray(kappa, float)
     length = np.asarray(length, float)
     tis = _tissue(params, tissue, kappa.size)

@@ -30,7 +30,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from . import force
 from .errors import InputError
@@ -131,6 +130,8 @@ def _split(seg_k: np.ndarray, seg_l: np.ndarray, phases, speed: float):
 
 def _shear(kap, lens, rot, params: ForceParams, threshold: float) -> float | None:
     """First depth where the shape's peak f_perp, instantaneous set, exceeds ``threshold``."""
+    from scipy.optimize import brentq
+
     sets = {True: params.track("rot"), False: params.track("norot")}
     start = 0.0
     for p in range(kap.size):

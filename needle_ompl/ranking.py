@@ -33,7 +33,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import norm, rankdata
+from scipy.special import ndtr
 
 EXACT_MAX_N = 8
 """Up to this many runs the p-value enumerates every permutation."""
@@ -92,6 +92,13 @@ def _tau_many(ranks: np.ndarray, i: np.ndarray, j: np.ndarray, w: np.ndarray) ->
     return (np.sign(ranks[:, j] - ranks[:, i]) @ w) / total
 
 
+def _ranks(p: np.ndarray) -> np.ndarray:
+    """Average ranks (ties share their mean rank); scipy.stats is imported only when ranking."""
+    from scipy.stats import rankdata
+
+    return rankdata(p)
+
+
 def tau_d(true, pred, distance: str = "abs") -> float:
     """The similarity-weighted Kendall tau_D (NaN when fewer than two labels differ).
 
@@ -101,14 +108,14 @@ def tau_d(true, pred, distance: str = "abs") -> float:
     i, j, w = _pair_weights(t, distance)
     if not np.abs(w).sum() > 0:
         return math.nan
-    return float(_tau_many(rankdata(p)[None, :], i, j, w)[0])
+    return float(_tau_many(_ranks(p)[None, :], i, j, w)[0])
 
 
 def kendall_distance(true, pred) -> float:
     """K_D = sum_{i<j} D_ij sigma_ij (sigma = 1 discordant, 1/2 predicted tie, 0 concordant)."""
     t, p = _checked(true, pred)
     i, j, w = _pair_weights(t, "abs")
-    ranks = rankdata(p)
+    ranks = _ranks(p)
     sigma = (1.0 - np.sign(w) * np.sign(ranks[j] - ranks[i])) / 2.0
     return float(np.sum(np.abs(w) * sigma))
 
@@ -122,7 +129,7 @@ def permutation_test(true, pred, *, distance: str = "abs", n_permutations: int =
     if not math.isfinite(tau):
         return TauResult(math.nan, math.nan, n, False, 0)
     i, j, w = _pair_weights(t, distance)
-    ranks = rankdata(p)
+    ranks = _ranks(p)
     if n <= EXACT_MAX_N:
         perms = np.array(list(itertools.permutations(range(n))), dtype=np.intp)
         taus = _tau_many(ranks[perms], i, j, w)
@@ -143,13 +150,13 @@ def permutation_test(true, pred, *, distance: str = "abs", n_permutations: int =
         done += m
     mean = moments[0] / done
     sd = math.sqrt(max(moments[1] / done - mean ** 2, 0.0))
-    p_norm = float(norm.sf((tau - mean) / sd)) if sd > 0 else math.nan
+    p_norm = float(ndtr(-(tau - mean) / sd)) if sd > 0 else math.nan
     return TauResult(tau, (1 + hits) / (1 + n_permutations), n, False, n_permutations, p_norm)
 
 
 def _normal_p(tau: float, taus: np.ndarray) -> float:
     sd = float(taus.std())
-    return float(norm.sf((tau - taus.mean()) / sd)) if sd > 0 else math.nan
+    return float(ndtr(-(tau - taus.mean()) / sd)) if sd > 0 else math.nan
 
 
 def labelled_pairs(true: Sequence[float | None], pred: Sequence[float | None]

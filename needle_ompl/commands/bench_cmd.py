@@ -7,8 +7,6 @@ import math
 from pathlib import Path
 
 from .. import plugins
-from .. import scene as scene_mod
-from ..benchmark import benchmark_scene, to_database
 from ..errors import InputError
 
 NAME = "bench"
@@ -27,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .. import scene as scene_mod
+    from ..benchmark import benchmark_scene, to_database
+
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     known = plugins.names("planners")
     for p in planners:

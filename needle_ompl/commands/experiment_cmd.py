@@ -19,8 +19,6 @@ from importlib.resources import files
 from pathlib import Path
 
 from ..errors import InputError
-from ..experiments import Study, load_study, run_study
-from ..study_analysis import summarise
 
 NAME = "experiment"
 HELP = "force planner vs length planner over many scenes (parallel, resumable), and its report"
@@ -60,6 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..experiments import Study, run_study
+
     if args.study == "report":
         return _report(Path(args.dir))
     if args.workers is not None and args.workers < 1:
@@ -77,7 +77,9 @@ def run(args: argparse.Namespace) -> int:
     return _report(out, study, records)
 
 
-def _report(folder: Path, study: Study | None = None, records=None) -> int:
+def _report(folder: Path, study=None, records=None) -> int:
+    from ..experiments import load_study
+    from ..study_analysis import summarise
     from ..viz.study_figures import study_figures
 
     if study is None:

@@ -7,10 +7,8 @@ import math
 import sys
 from pathlib import Path
 
-from .. import planning, plugins
-from .. import scene as scene_mod
+from .. import plugins
 from ..errors import InputError
-from ..path import write_json_atomic
 
 NAME = "plan"
 HELP = "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"
@@ -30,6 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .. import planning
+    from .. import scene as scene_mod
+    from ..path import write_json_atomic
+
     if not (math.isfinite(args.time) and args.time > 0):
         raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
     if not (math.isfinite(args.epsilon) and args.epsilon > 0):
