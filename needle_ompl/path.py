@@ -11,6 +11,10 @@ Path file (``format: needle-ompl/path``, version 1; plan files are read the same
 ``rotation`` (3x3, columns = frame x, y, z axes), or ``direction`` (z axis) with an optional
 ``x_axis``. Segments run base to tip; ``bend_angle`` is measured in the frame at the start of
 the segment (see :mod:`needle_ompl.geometry`).
+
+Heterogeneous tissue: a segment may carry the tissue it lies in as ``mu`` (both rotation
+states) or ``mu_rot`` and ``mu_norot``, with ``f_c``; then every segment must, and the force
+model's constants are replaced segment by segment (plans in segmented anatomy do this).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
+from .force import Tissue
 from .geometry import arc_apply, arc_points, frame_from_direction
 from .validate import mapping, number, require, vector
 
@@ -52,10 +57,15 @@ class NeedlePath:
     length: np.ndarray
     start_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     start_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    tissue: Tissue | None = None
+    """Per-segment (mu_rot, mu_norot, f_c), or None for the force model's uniform tissue."""
 
     def __post_init__(self) -> None:
         for name in ("curvature", "bend_angle", "length", "start_position", "start_rotation"):
             object.__setattr__(self, name, np.array(getattr(self, name), dtype=float))
+        t = self.tissue
+        if t is not None and not (t.mu_rot.shape == t.mu_norot.shape == t.f_c.shape == self.length.shape):
+            raise ValueError("tissue needs one (mu_rot, mu_norot, f_c) per segment")
 
     @property
     def n_segments(self) -> int:
@@ -123,11 +133,16 @@ class NeedlePath:
                 "direction": self.start_rotation[:, 2].tolist(),
                 "rotation": self.start_rotation.tolist(),
             },
-            "segments": [
-                {"length": float(ell), "curvature": float(k), "bend_angle": float(phi)}
-                for k, phi, ell in zip(self.curvature, self.bend_angle, self.length, strict=True)
-            ],
+            "segments": [self._segment(i) for i in range(self.n_segments)],
         }
+
+    def _segment(self, i: int) -> dict[str, float]:
+        out = {"length": float(self.length[i]), "curvature": float(self.curvature[i]),
+               "bend_angle": float(self.bend_angle[i])}
+        if self.tissue is not None:
+            out.update(mu_rot=float(self.tissue.mu_rot[i]), mu_norot=float(self.tissue.mu_norot[i]),
+                       f_c=float(self.tissue.f_c[i]))
+        return out
 
 
 def from_dict(obj: Any, source: str, kappa_max: float | None = None) -> NeedlePath:
@@ -145,7 +160,7 @@ def from_dict(obj: Any, source: str, kappa_max: float | None = None) -> NeedlePa
     segments = require(source, obj, "segments")
     if not isinstance(segments, list) or not segments:
         raise InputError(source, "segments", "expected a non-empty list of segments")
-    kap, phi, ell = [], [], []
+    kap, phi, ell, tissue = [], [], [], []
     for i, seg in enumerate(segments):
         pre = f"segments[{i}]."
         seg = mapping(source, f"segments[{i}]", seg)
@@ -153,10 +168,32 @@ def from_dict(obj: Any, source: str, kappa_max: float | None = None) -> NeedlePa
         kap.append(number(source, pre + "curvature", require(source, seg, "curvature", pre),
                           minimum=0.0, maximum=None if kappa_max is None else kappa_max * (1 + 1e-9)))
         phi.append(number(source, pre + "bend_angle", seg.get("bend_angle", 0.0)))
+        tissue.append(_segment_tissue(source, pre, seg))
     if not sum(ell) > 0.0:
         raise InputError(source, "segments", "total length must be positive")
+    given = [t is not None for t in tissue]
+    if any(given) and not all(given):
+        i = given.index(False)
+        raise InputError(source, f"segments[{i}].f_c",
+                         "tissue (mu, f_c) given for some segments but not this one")
+    tis = Tissue(*(np.array(col) for col in zip(*tissue, strict=True))) if all(given) else None
     position, rotation = _start_frame(obj.get("start", obj.get("start_frame")), source)
-    return NeedlePath(np.array(kap), np.array(phi), np.array(ell), position, rotation)
+    return NeedlePath(np.array(kap), np.array(phi), np.array(ell), position, rotation, tis)
+
+
+def _segment_tissue(source: str, pre: str, seg: Mapping[str, Any]) -> tuple[float, float, float] | None:
+    """(mu_rot, mu_norot, f_c) of a segment that names its tissue, else None."""
+    keys = {"mu", "mu_rot", "mu_norot", "f_c"} & set(seg)
+    if not keys:
+        return None
+    if "mu" in seg and ("mu_rot" in seg or "mu_norot" in seg):
+        raise InputError(source, pre + "mu", "give mu or mu_rot and mu_norot, not both")
+    if "mu" in seg:
+        mu_r = mu_n = number(source, pre + "mu", seg["mu"], minimum=0.0)
+    else:
+        mu_r = number(source, pre + "mu_rot", require(source, seg, "mu_rot", pre), minimum=0.0)
+        mu_n = number(source, pre + "mu_norot", require(source, seg, "mu_norot", pre), minimum=0.0)
+    return mu_r, mu_n, number(source, pre + "f_c", require(source, seg, "f_c", pre), minimum=0.0)
 
 
 def _start_frame(obj: Any, source: str) -> tuple[np.ndarray, np.ndarray]:

@@ -121,10 +121,10 @@ def plan_to_dict(result: PlanResult) -> dict[str, Any]:
         points = p.sample(POINT_SPACING).points
         out.update({
             "points": points.tolist(),
-            "max_force": force.bottleneck_cost(p.curvature, p.length, model),
-            "insertion_force": force.insertion_force(p.curvature, p.length, model),
+            "max_force": force.bottleneck_cost(p.curvature, p.length, model, p.tissue),
+            "insertion_force": force.insertion_force(p.curvature, p.length, model, p.tissue),
             "shear_depth": None if model.f_shear is None
-            else force.shear_depth(p.curvature, p.length, model, model.f_shear),
+            else force.shear_depth(p.curvature, p.length, model, model.f_shear, p.tissue),
             "length": p.total_length,
         })
     else:

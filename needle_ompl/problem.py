@@ -34,6 +34,7 @@ from .space import (
     read_state,
     write_state,
 )
+from .tissue_field import field_for
 
 OBJECTIVES = ("force", "length")
 
@@ -66,13 +67,14 @@ class NeedleProblem:
         self.length_cost = objective == "length"
         self.params = scene.force_model
         self.world: CollisionWorld = world_for(scene.obstacles)
+        self.tissue = field_for(scene)
         self.radius = scene.needle.tube_radius
         self.threshold = Threshold()
         self.target_rotation = frame_from_direction(scene.target_direction)
         self.space = make_state_space(scene.bounds_low, scene.bounds_high)
         self.cspace = make_control_space(self.space, scene.needle.kappa_max, scene.needle.max_length)
         self.si = oc.SpaceInformation(self.space, self.cspace)
-        self.si.setStatePropagator(make_propagator(self.params, self.length_cost))
+        self.si.setStatePropagator(make_propagator(self.params, self.length_cost, self.tissue))
         self.si.setPropagationStepSize(PROPAGATION_STEP)
         self.si.setMinMaxControlDuration(1, MAX_CONTROL_STEPS)
         self.si.setStateValidityChecker(_validity_checker(self))
@@ -95,10 +97,19 @@ class NeedleProblem:
     def in_bounds(self, p: np.ndarray) -> bool:
         return bool(np.all(p >= self.scene.bounds_low) and np.all(p <= self.scene.bounds_high))
 
-    def tracks_after(self, t: Tracks, kappa: float, length: float) -> Tracks:
-        """Tracks after one more proximal segment; cost per the objective."""
-        n_r, n_n, c = force.edge_update((t.n_rot, t.n_norot, 0.0 if self.length_cost else t.cost),
-                                        kappa, length, self.params)
+    def edge_forces(self, n_rot: float, n_norot: float, cost: float, p: np.ndarray, R: np.ndarray,
+                    kappa: float, phi: float, length: float) -> tuple[float, float, float]:
+        """Force tracks and bottleneck after the backward edge (kappa, phi, length) from (p, R):
+        O(1) in uniform tissue, one step per constant piece in heterogeneous tissue."""
+        if self.tissue is not None:
+            return self.tissue.edge_step(n_rot, n_norot, cost, p, R, kappa, phi, length)
+        return force.edge_update((n_rot, n_norot, cost), kappa, length, self.params)
+
+    def tracks_after(self, t: Tracks, p: np.ndarray, R: np.ndarray, kappa: float, phi: float,
+                     length: float) -> Tracks:
+        """Tracks after one more proximal segment from (p, R); cost per the objective."""
+        n_r, n_n, c = self.edge_forces(t.n_rot, t.n_norot, 0.0 if self.length_cost else t.cost, p, R,
+                                       kappa, phi, length)
         return Tracks(n_r, n_n, t.depth + length if self.length_cost else c, t.depth + length)
 
     def connection(self, p: np.ndarray, R: np.ndarray, t: Tracks) -> Connection | None:
@@ -110,7 +121,7 @@ class NeedleProblem:
         kappa, phi, length = arc
         if t.depth + length > s.needle.max_length:
             return None
-        after = self.tracks_after(t, kappa, length)
+        after = self.tracks_after(t, p, R, kappa, phi, length)
         if not after.cost <= self.threshold.value:
             return None
         if s.insertion_direction is not None:
@@ -127,7 +138,8 @@ class NeedleProblem:
         """The forward NeedlePath (base -> tip) of an OMPL solution of this problem.
 
         States run target -> base; the arc of control i leads from state i back to state i+1,
-        which is the forward segment from state i+1 to state i with the same (kappa, phi).
+        which is the forward segment from state i+1 to state i with the same (kappa, phi). In
+        heterogeneous tissue the segments are cut where the tissue changes and carry it.
         """
         n = path.getControlCount()
         kap, phi, ell = [], [], []
@@ -137,7 +149,8 @@ class NeedleProblem:
             phi.append(c[1])
             ell.append(path.getControlDuration(i))
         p, R, _ = read_state(path.getState(path.getStateCount() - 1))
-        return NeedlePath(np.array(kap), np.array(phi), np.array(ell), p, R)
+        out = NeedlePath(np.array(kap), np.array(phi), np.array(ell), p, R)
+        return out if self.tissue is None else self.tissue.split(out)
 
     def control_path(self, states: list[tuple[np.ndarray, np.ndarray, Tracks]],
                      controls: list[tuple[float, float, float]]) -> oc.PathControl:

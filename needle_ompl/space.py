@@ -165,16 +165,17 @@ def arc_quat(p, q, kappa: float, phi: float, ds: float):
     return (p[0] + d[0], p[1] + d[1], p[2] + d[2]), (q2[0] / n, q2[1] / n, q2[2] / n, q2[3] / n)
 
 
-def make_propagator(params: ForceParams, length_cost: bool):
+def make_propagator(params: ForceParams, length_cost: bool, tissue=None):
     """A plain callable ``propagate(start, control, duration, result)`` for OMPL.
 
     Moves the tip frame ``duration`` mm backward along the arc (kappa, phi) and adds that piece
     as a proximal segment to the force tracks; cost-to-come is the bottleneck force, or the
-    depth when ``length_cost``. Reads all of ``start`` before writing ``result`` (OMPL may pass
-    the same object for both).
+    depth when ``length_cost``. With a :class:`~needle_ompl.tissue_field.TissueField` the
+    piece takes the tissue at its midpoint (OMPL steps are one tissue piece long). Reads all
+    of ``start`` before writing ``result`` (OMPL may pass the same object for both).
     """
     kmax, Fr, Fn = params.kappa_max, params.F_p_rot, params.F_p_norot
-    mr, mn, fc, single = params.mu_rot, params.mu_norot, params.f_c, params.is_single
+    mr0, mn0, fc0, single = params.mu_rot, params.mu_norot, params.f_c, params.is_single
 
     def propagate(start, control, duration, result):
         se3, rv = start[0], start[1]
@@ -184,6 +185,10 @@ def make_propagator(params: ForceParams, length_cost: bool):
         n_r, n_n, cost, depth = rv[0], rv[1], rv[2], rv[3]
         kappa, phi = min(max(control[0], 0.0), kmax), control[1]
         p1, q1 = arc_quat(p0, q0, kappa, phi, -duration)
+        mr, mn, fc = mr0, mn0, fc0
+        if tissue is not None:
+            mid, _ = arc_quat(p0, q0, kappa, phi, -0.5 * duration)
+            mr, mn, fc = (float(v) for v in tissue.values(np.array(mid))[0])
         n_r, n_n, force_cost = edge_step(n_r, n_n, cost if not length_cost else 0.0, kappa, duration,
                                          kmax, Fr, Fn, mr, mn, fc, single)
         se3o, rvo = result[0], result[1]

@@ -97,7 +97,8 @@ class BottleneckPlanner(ob.Planner):
                 continue
             needle_path = prob.path_from_control(path)
             entry = TraceEntry(time.perf_counter() - t0,
-                               force.bottleneck_cost(needle_path.curvature, needle_path.length, prob.params),
+                               force.bottleneck_cost(needle_path.curvature, needle_path.length, prob.params,
+                                                     needle_path.tissue),
                                needle_path.total_length, prob.threshold.value, cost)
             self.trace.append(entry)
             self.best_path = needle_path

@@ -6,9 +6,10 @@ the candidates are the nodes from which one backward arc with kappa <= kappa_max
 point, and the nearest is the one whose arc is shortest. The tree extends along that arc by at
 most ``step`` mm; a goal sample that is reachable and free is connected exactly, ending the
 search. Edges are collision-checked every <= 0.5 mm, the force tracks advance in O(1) per edge
-(:func:`needle_ompl.force.edge_step`), and an edge whose cost-to-come would exceed the current
-threshold c_max is pruned (nodes above c_max are never extended). After ``iteration_limit``
-iterations without a solution the tree restarts from the root with the limit raised by 5 %.
+(:func:`needle_ompl.force.edge_step`; once per constant piece in heterogeneous tissue), and an
+edge whose cost-to-come would exceed the current threshold c_max is pruned (nodes above c_max
+are never extended). After ``iteration_limit`` iterations without a solution the tree restarts
+from the root with the limit raised by 5 %.
 
 The tree stays in numpy arrays (:mod:`rgrrt_tree`); OMPL states exist only for the solution.
 Successive ``solve`` calls (the bottleneck driver lowering c_max) keep the tree: nodes above
@@ -145,7 +146,7 @@ class RGRRT(ob.Planner):
                 if connect and not self._connection_ok(i, kappa, phi, L):
                     connect = False
                     ell = min(L, step)
-                n_r, n_n, fcost = edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, ell, *consts)
+                n_r, n_n, fcost = self._edge(i, kappa, phi, ell, consts)
                 depth = t.depth[i] + ell
                 key = depth if length_cost else fcost
                 if not key <= threshold:
@@ -178,13 +179,21 @@ class RGRRT(ob.Planner):
         if arc[0] < 0:
             return -1
         _, kappa, phi, L = arc
-        n_r, n_n, fcost = edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, L, *consts)
+        n_r, n_n, fcost = self._edge(i, kappa, phi, L, consts)
         depth = t.depth[i] + L
         key = depth if prob.length_cost else fcost
         if not key <= threshold or not self._connection_ok(i, kappa, phi, L):
             return -1
         p2, R2 = backward_arc(t.pos[i], t.rot[i], kappa, phi, L)
         return t.add(p2, R2, n_r, n_n, fcost, key, depth, i, kappa, phi, L)
+
+    def _edge(self, i: int, kappa: float, phi: float, ell: float, consts) -> tuple[float, float, float]:
+        """Force tracks after the backward edge from node i: O(1) in uniform tissue."""
+        t = self.tree
+        tissue = self.problem.tissue
+        if tissue is None:
+            return edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, ell, *consts)
+        return tissue.edge_step(t.n_rot[i], t.n_norot[i], t.force[i], t.pos[i], t.rot[i], kappa, phi, ell)
 
     def _connection_ok(self, i: int, kappa: float, phi: float, L: float) -> bool:
         t = self.tree

@@ -33,13 +33,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def evaluate(path: NeedlePath, model: params.ForceParams, f_shear: float | None) -> dict[str, Any]:
     """Everything the command reports, in file units."""
-    peak = force.bottleneck(path.curvature, path.length, model)
+    peak = force.bottleneck(path.curvature, path.length, model, path.tissue)
     frames = path.frames()
     position = frames[peak.segment][0]
-    depth = None if f_shear is None else force.shear_depth(path.curvature, path.length, model, f_shear)
+    depth = None if f_shear is None else force.shear_depth(path.curvature, path.length, model, f_shear,
+                                                                  path.tissue)
     return {
         "cost": peak.cost,
-        "insertion_force": force.insertion_force(path.curvature, path.length, model),
+        "insertion_force": force.insertion_force(path.curvature, path.length, model, path.tissue),
         "shear_force": f_shear,
         "shear_depth": depth,
         "peak": {"s": peak.s, "position": position.tolist(), "depth": peak.depth,
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--spacing", "", f"must be positive, got {args.spacing}")
     result = evaluate(path, model, f_shear)
     if args.profile:
-        prof = force.profile(path.curvature, path.length, model, spacing=args.spacing)
+        prof = force.profile(path.curvature, path.length, model, spacing=args.spacing, tissue=path.tissue)
         _write_profile(Path(args.profile), prof)
     if args.json:
         print(json.dumps(result))

@@ -182,10 +182,10 @@ def plan_view(plan: Mapping[str, Any], source: str, label: str | None = None,
              else params_mod.resolve(raw_model, f"{source}: force_model"))
     path = from_dict(plan, source, kappa_max=model.kappa_max)
     cl = path.sample(spacing)
-    prof = force.profile(path.curvature, path.length, model, s=cl.s)
-    peak = force.bottleneck(path.curvature, path.length, model)
+    prof = force.profile(path.curvature, path.length, model, s=cl.s, tissue=path.tissue)
+    peak = force.bottleneck(path.curvature, path.length, model, path.tissue)
     depth = (None if model.f_shear is None
-             else force.shear_depth(path.curvature, path.length, model, model.f_shear))
+             else force.shear_depth(path.curvature, path.length, model, model.f_shear, path.tissue))
     name = label or str(plan.get("objective") or Path(source).stem)
     return PlanView(name, source, plan, path, model, cl.s, cl.points, prof.n, prof.f_perp, peak,
                     depth, colour, tree_edges(plan, source))
@@ -213,9 +213,11 @@ def insertion_frames(view: PlanView, count: int, spacing: float = 2.0) -> list[F
     for k in range(1, count + 1):
         depth = p.total_length * k / count
         kap, lengths = force.prefix(p.curvature, p.length, depth)
+        tis = None if p.tissue is None else force.Tissue(
+            p.tissue.mu_rot[: kap.size], p.tissue.mu_norot[: kap.size], p.tissue.f_c[: kap.size])
         sub = NeedlePath(kap, p.bend_angle[: kap.size], lengths, p.start_position, p.start_rotation)
         cl = sub.sample(spacing)
-        prof = force.profile(kap, lengths, view.params, s=cl.s)
+        prof = force.profile(kap, lengths, view.params, s=cl.s, tissue=tis)
         out.append(Frame(depth, cl.s, cl.points, prof.n, prof.f_perp))
     return out
 
