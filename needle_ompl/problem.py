@@ -20,6 +20,7 @@ from ompl import control as oc
 from . import force
 from .collision import SAFETY_MARGIN, CollisionWorld, world_for
 from .geometry import arc_apply, arc_to_point, frame_from_direction
+from .insertion import InsertionRegion
 from .path import NeedlePath
 from .scene import Scene
 from .space import (
@@ -68,6 +69,7 @@ class NeedleProblem:
         self.params = scene.force_model
         self.world: CollisionWorld = world_for(scene.obstacles)
         self.tissue = field_for(scene)
+        self.region = InsertionRegion.of(scene)
         self.radius = scene.needle.tube_radius
         self.threshold = Threshold()
         self.target_rotation = frame_from_direction(scene.target_direction)
@@ -112,23 +114,28 @@ class NeedleProblem:
                                        kappa, phi, length)
         return Tracks(n_r, n_n, t.depth + length if self.length_cost else c, t.depth + length)
 
+    def entry_arc(self, p: np.ndarray, R: np.ndarray) -> tuple[float, float, float] | None:
+        """(kappa, phi, length) of the backward arc from (p, R) to the insertion region's aim."""
+        q = self.region.aim(p, R)
+        return None if q is None else arc_to_point(p, R, q, self.scene.needle.kappa_max, backward=True)
+
+    def entry_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float) -> bool:
+        """The final backward arc enters at an admissible angle, inside the body, collision-free."""
+        _, R0 = arc_apply(p, R, kappa, phi, -length)
+        return (self.region.admits_direction(R0[:, 2])
+                and self.region.arc_inside(p, R, kappa, phi, -length)
+                and self.world.arc_free(p, R, kappa, phi, -length, self.radius))
+
     def connection(self, p: np.ndarray, R: np.ndarray, t: Tracks) -> Connection | None:
-        """The exact backward arc from (p, R) to the insertion site, if admissible and free."""
-        s = self.scene
-        arc = arc_to_point(p, R, s.insertion, s.needle.kappa_max, backward=True)
+        """The exact backward arc from (p, R) to the insertion region, if admissible and free."""
+        arc = self.entry_arc(p, R)
         if arc is None:
             return None
         kappa, phi, length = arc
-        if t.depth + length > s.needle.max_length:
+        if t.depth + length > self.scene.needle.max_length:
             return None
         after = self.tracks_after(t, p, R, kappa, phi, length)
-        if not after.cost <= self.threshold.value:
-            return None
-        if s.insertion_direction is not None:
-            _, R0 = arc_apply(p, R, kappa, phi, -length)
-            if float(np.dot(R0[:, 2], s.insertion_direction)) < math.cos(s.insertion_max_angle):
-                return None
-        if not self.world.arc_free(p, R, kappa, phi, -length, self.radius):
+        if not after.cost <= self.threshold.value or not self.entry_ok(p, R, kappa, phi, length):
             return None
         return Connection(kappa, phi, length, after)
 
@@ -170,7 +177,7 @@ class NeedleProblem:
     def finish(self, path: oc.PathControl) -> oc.PathControl:
         """Append the exact connection arc to an OMPL path that ends in the goal region."""
         p, R, t = read_state(path.getState(path.getStateCount() - 1))
-        if float(np.linalg.norm(p - self.scene.insertion)) <= 1e-9:
+        if self.region.distance(p) <= 1e-9:
             return path
         conn = self.connection(p, R, t)
         if conn is None:
@@ -195,11 +202,14 @@ def _validity_checker(problem: NeedleProblem):
     low, high = problem.scene.bounds_low, problem.scene.bounds_high
     world, radius = problem.world, problem.radius + SAFETY_MARGIN
     max_len, threshold = problem.scene.needle.max_length, problem.threshold
+    region = problem.region
 
     def is_valid(state) -> bool:
         se3, rv = state[0], state[1]
         x, y, z = se3.getX(), se3.getY(), se3.getZ()
         if not (low[0] <= x <= high[0] and low[1] <= y <= high[1] and low[2] <= z <= high[2]):
+            return False
+        if not region.inside((x, y, z)):
             return False
         if rv[DEPTH] > max_len or not rv[COST] <= threshold.value:
             return False
@@ -218,10 +228,8 @@ class InsertionGoal(ob.GoalRegion):
 
     def distanceGoal(self, state) -> float:
         p, R, t = read_state(state)
-        scene = self._problem.scene
-        d = float(np.linalg.norm(p - scene.insertion))
-        if d <= scene.insertion_tolerance and (
-                scene.insertion_direction is None
-                or float(np.dot(R[:, 2], scene.insertion_direction)) >= math.cos(scene.insertion_max_angle)):
+        region = self._problem.region
+        d = region.distance(p)
+        if d <= region.tolerance and region.admits_direction(R[:, 2]):
             return d
-        return 0.0 if self._problem.connection(p, R, t) is not None else max(d, 2 * scene.insertion_tolerance)
+        return 0.0 if self._problem.connection(p, R, t) is not None else max(d, 2 * region.tolerance)

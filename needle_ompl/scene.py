@@ -4,7 +4,8 @@ Scene file (YAML or JSON; ``format: needle-ompl/scene``, version 1, both optiona
 
     needle:    {kappa_max: 0.02, diameter: 1.0, clearance: 1.0, max_length: 200.0}
     insertion: {position: [x, y, z], tolerance: 0.5,          # tolerance optional (mm)
-                direction: [dx, dy, dz], max_angle: 0.5}       # optional cone (rad)
+                direction: [dx, dy, dz], max_angle: 0.5,       # optional cone (rad)
+                radius: 15.0}                # optional: a patch (disc) of the body surface
     target:    {position: [x, y, z], direction: [dx, dy, dz]}  # insertion direction at the tip
     obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]   # or type: segmentation
     tissue:    [{labels: [3], mu: 0.2, f_c: 40.0}, ...]        # optional, needs a segmentation
@@ -15,6 +16,10 @@ Units mm. A scene is checked when read: unknown keys or obstacle types, a target
 site inside or closer than diameter/2 + clearance to an obstacle, a zero target direction,
 kappa_max <= 0, points outside the bounds, or a target farther than max_length all raise
 :class:`~needle_ompl.errors.InputError` naming the field.
+
+An insertion ``radius`` > 0 makes the insertion site a patch of the body surface: the disc of
+that radius around ``position`` normal to ``direction`` (pointing into the body), entered at an
+angle of at most ``max_angle`` to it (see :mod:`needle_ompl.insertion`).
 """
 
 from __future__ import annotations
@@ -71,6 +76,7 @@ class Scene:
     name: str = "scene"
     source: str = "scene"
     extra: dict[str, Any] = field(default_factory=dict)
+    insertion_radius: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """The scene-file form (round-trips through :func:`from_dict`)."""
@@ -78,6 +84,8 @@ class Scene:
         if self.insertion_direction is not None:
             ins["direction"] = self.insertion_direction.tolist()
             ins["max_angle"] = self.insertion_max_angle
+        if self.insertion_radius > 0:
+            ins["radius"] = self.insertion_radius
         return {
             "format": SCENE_FORMAT,
             "version": 1,
@@ -113,7 +121,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         raise InputError(source, "version", f"unsupported version {obj.get('version')!r}")
     needle = _needle(source, obj.get("needle", {}))
     ins = mapping(source, "insertion", require(source, obj, "insertion"))
-    no_unknown_keys(source, ins, {"position", "tolerance", "direction", "max_angle"}, "insertion.")
+    no_unknown_keys(source, ins, {"position", "tolerance", "direction", "max_angle", "radius"}, "insertion.")
     insertion = vector(source, "insertion.position", require(source, ins, "position", "insertion."))
     tol = number(source, "insertion.tolerance", ins.get("tolerance", 0.5), minimum=0.0)
     ins_dir, ins_angle = None, None
@@ -123,6 +131,12 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         ins_dir = d / np.linalg.norm(d)
         ins_angle = number(source, "insertion.max_angle", require(source, ins, "max_angle", "insertion."),
                            minimum=0.0, strict=True, maximum=np.pi)
+    patch = number(source, "insertion.radius", ins.get("radius", 0.0), minimum=0.0)
+    if patch > 0 and ins_dir is None:
+        raise InputError(source, "insertion.radius",
+                         "a patch needs the surface normal as insertion.direction and insertion.max_angle")
+    if patch > 0 and ins_angle >= np.pi / 2:
+        raise InputError(source, "insertion.max_angle", "must be below pi/2 for a patch")
     tgt = mapping(source, "target", require(source, obj, "target"))
     no_unknown_keys(source, tgt, {"position", "direction"}, "target.")
     target = vector(source, "target.position", require(source, tgt, "position", "target."))
@@ -148,7 +162,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
     scene = Scene(needle, insertion, target, direction / np.linalg.norm(direction), obstacles, model,
                   low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source,
-                  extra)
+                  extra, patch)
     check_feasible(scene)
     return scene
 
@@ -202,7 +216,10 @@ def check_feasible(scene: Scene) -> None:
             if gap <= r:
                 where = "inside" if gap < 0 else "too close to"
                 raise InputError(src, name, f"{where} obstacles[{i}] (gap {gap:.3f} mm, needs > {r:g} mm)")
-    dist = float(np.linalg.norm(scene.target - scene.insertion))
+    if scene.insertion_radius > 0 and float(np.dot(scene.target - scene.insertion,
+                                                   scene.insertion_direction)) <= 0:
+        raise InputError(src, "target.position", "lies outside the body (behind the insertion patch)")
+    dist = float(np.linalg.norm(scene.target - scene.insertion)) - scene.insertion_radius
     if dist > scene.needle.max_length:
         raise InputError(src, "needle.max_length", f"target is {dist:.1f} mm from the insertion site, "
                          f"beyond {scene.needle.max_length:g} mm")

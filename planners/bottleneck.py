@@ -20,7 +20,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 from ompl import base as ob
 
 from needle_ompl import force
@@ -115,6 +114,6 @@ class BottleneckPlanner(ob.Planner):
 
 
 def _reaches_insertion(prob: NeedleProblem, path) -> bool:
-    """The path's last state lies within the insertion tolerance."""
+    """The path's last state lies in the insertion region (within its tolerance)."""
     p, _, _ = read_state(path.getState(path.getStateCount() - 1))
-    return float(np.linalg.norm(p - prob.scene.insertion)) <= prob.scene.insertion_tolerance
+    return prob.region.contains(p)

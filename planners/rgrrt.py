@@ -18,7 +18,6 @@ the new threshold simply stop being candidates.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -119,7 +118,7 @@ class RGRRT(ob.Planner):
         P = prob.params
         kmax, max_len = scene.needle.kappa_max, scene.needle.max_length
         low, high = scene.bounds_low, scene.bounds_high
-        goal = scene.insertion
+        region = prob.region
         radius = prob.radius
         world = prob.world
         length_cost = prob.length_cost
@@ -135,7 +134,7 @@ class RGRRT(ob.Planner):
                 self.stats["iterations"] += 1
                 self.attempt_iterations += 1
                 to_goal = self._coins[k] < bias
-                q = goal if to_goal else self._samples[k]
+                q = region.sample(self._rng) if to_goal else self._samples[k]
                 t = self.tree
                 i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, threshold,
                                                      kmax, max_len)
@@ -153,7 +152,7 @@ class RGRRT(ob.Planner):
                     continue
                 p2, R2 = backward_arc(t.pos[i], t.rot[i], kappa, phi, ell)
                 if not connect:
-                    if np.any(p2 < low) or np.any(p2 > high):
+                    if np.any(p2 < low) or np.any(p2 > high) or not region.inside(p2):
                         continue
                     if not world.arc_free(t.pos[i], t.rot[i], kappa, phi, -ell, radius, CHECK_SPACING):
                         continue
@@ -170,15 +169,13 @@ class RGRRT(ob.Planner):
                 return None
 
     def _try_connect(self, i: int, threshold: float, consts) -> int:
-        """Add the exact arc from node i to the insertion site if admissible; its index or -1."""
+        """Add the exact arc from node i to the insertion region if admissible; its index or -1."""
         t = self.tree
         prob = self.problem
-        s = prob.scene
-        arc = nearest_reachable(s.insertion, t.pos[i:i + 1], t.rot[i:i + 1], t.key[i:i + 1],
-                                t.depth[i:i + 1], 1, threshold, s.needle.kappa_max, s.needle.max_length)
-        if arc[0] < 0:
+        arc = prob.entry_arc(t.pos[i], t.rot[i])
+        if arc is None or t.depth[i] + arc[2] > prob.scene.needle.max_length:
             return -1
-        _, kappa, phi, L = arc
+        kappa, phi, L = arc
         n_r, n_n, fcost = self._edge(i, kappa, phi, L, consts)
         depth = t.depth[i] + L
         key = depth if prob.length_cost else fcost
@@ -197,13 +194,7 @@ class RGRRT(ob.Planner):
 
     def _connection_ok(self, i: int, kappa: float, phi: float, L: float) -> bool:
         t = self.tree
-        prob = self.problem
-        s = prob.scene
-        if s.insertion_direction is not None:
-            _, R0 = backward_arc(t.pos[i], t.rot[i], kappa, phi, L)
-            if float(np.dot(R0[:, 2], s.insertion_direction)) < math.cos(s.insertion_max_angle):
-                return False
-        return prob.world.arc_free(t.pos[i], t.rot[i], kappa, phi, -L, prob.radius, CHECK_SPACING)
+        return self.problem.entry_ok(t.pos[i], t.rot[i], kappa, phi, L)
 
     def _solution(self, j: int):
         t = self.tree
