@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 import yaml
-from needle_ompl.scenes.segmentation import write_nifti
 
 from needle_ompl.distance_field import DistanceFieldWorld
 from needle_ompl.geometry import arc_apply, axis_angle, frame_from_direction
+from needle_ompl.scenes.segmentation import write_nifti
 
 LABELS = {"body_wall": 1, "rib": 2, "lung": 3, "airway": 4, "artery": 5, "vein": 6, "tumour": 7,
           "mediastinum": 8}

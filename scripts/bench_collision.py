@@ -21,8 +21,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from needle_ompl.scenes import segmentation as seg
-from needle_ompl.scenes.random_spheres import WORKSPACE_HIGH, WORKSPACE_LOW, random_spheres_scene
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
@@ -30,6 +28,8 @@ from needle_ompl.collision import CollisionWorld, SphereWorld, world_for
 from needle_ompl.distance_field import DistanceFieldWorld
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.mesh_world import MeshWorld
+from needle_ompl.scenes import segmentation as seg
+from needle_ompl.scenes.random_spheres import WORKSPACE_HIGH, WORKSPACE_LOW, random_spheres_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 PHANTOM = ROOT / "scenes" / "lung_phantom" / "scene.yaml"

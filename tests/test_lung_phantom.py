@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from needle_ompl.scenes import lung_phantom as lp
-from needle_ompl.scenes import segmentation as seg
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.collision import world_for
+from needle_ompl.scenes import lung_phantom as lp
+from needle_ompl.scenes import segmentation as seg
 
 SHIPPED = Path(__file__).resolve().parents[1] / "scenes" / "lung_phantom"
 SHIPPED_SEED = 1

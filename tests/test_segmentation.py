@@ -11,7 +11,6 @@ import nibabel as nib
 import numpy as np
 import pytest
 import yaml
-from needle_ompl.scenes import segmentation as seg
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
@@ -20,6 +19,7 @@ from needle_ompl.distance_field import DistanceFieldWorld
 from needle_ompl.errors import InputError
 from needle_ompl.geometry import arc_points, frame_from_direction
 from needle_ompl.mesh_world import MeshWorld
+from needle_ompl.scenes import segmentation as seg
 
 SPACING = np.array([1.0, 0.8, 1.5])
 SHAPE = (70, 150, 50)
