@@ -202,11 +202,12 @@ def write_nrrd(path: str | Path, data: np.ndarray, affine: np.ndarray,
     nrrd.write(str(path), np.asarray(data, np.uint8 if data.max() < 256 else np.int16), header)
 
 
-def surface_mesh(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def surface_mesh(mask: np.ndarray, affine: np.ndarray, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Closed outward-wound surface (vertices (n, 3) world mm, faces (m, 3)) of a boolean mask.
 
     Marching cubes at level 0.5 runs in index space on the mask cropped to its bounding box and
-    padded with one free voxel (so surfaces at the image border close), then the full affine
+    padded with one free voxel (so surfaces at the image border close), every ``step`` voxels
+    (1 for collision; coarser steps make lighter meshes for drawing), then the full affine
     maps the vertices to world mm. An affine with negative determinant reverses the winding, so
     the faces are flipped then; the enclosed volume is checked positive (outward normals).
     """
@@ -216,7 +217,7 @@ def surface_mesh(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, np.n
     hit = np.argwhere(mask)
     lo, hi = hit.min(axis=0), hit.max(axis=0) + 1
     box = np.pad(mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], 1).astype(np.float32)
-    verts, faces, _, _ = measure.marching_cubes(box, level=0.5)
+    verts, faces, _, _ = measure.marching_cubes(box, level=0.5, step_size=step)
     idx = verts + lo - 1.0
     world = idx @ affine[:3, :3].T + affine[:3, 3]
     if np.linalg.det(affine[:3, :3]) < 0:
@@ -259,6 +260,12 @@ class SegmentationObstacle(WorldObstacle):
     def contains(self, points: np.ndarray) -> np.ndarray:
         """True where the nearest voxel of a point is an obstacle voxel."""
         return np.isin(self.label_map.labels_at(points), self.labels)
+
+    def mesh(self, step: int = 3):
+        """A display surface (trimesh, world mm), marching cubes every ``step`` voxels."""
+        import trimesh
+
+        return trimesh.Trimesh(*surface_mesh(self.mask(), self.label_map.affine, step), process=False)
 
     def world(self) -> CollisionWorld:
         st = self.path.resolve().stat()

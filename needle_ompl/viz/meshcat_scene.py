@@ -218,8 +218,8 @@ def _content_box(views: Sequence[PlanView], scene: Scene | None,
     pts = [v.points for v in views] + [markers.insertion[None], markers.target[None], tip[None]]
     for ob in scene.obstacles if scene is not None else ():
         shape = obstacle_shape(ob)
-        if shape is not None:
-            pts.append(shape.extent())
+        if shape is not None:  # framed within the planning workspace (anatomy can be far larger)
+            pts.append(np.clip(shape.extent(), scene.bounds_low, scene.bounds_high))
     allp = np.vstack(pts)
     return allp.min(axis=0), allp.max(axis=0)
 
