@@ -11,7 +11,8 @@ index order (i, j, k) and the 4x4 affine taking the index of a voxel *centre* to
   ``space origin`` and ``space``; ``left-posterior-superior`` (LPS, DICOM/ITK), ``left-anterior-
   superior`` and ``right-anterior-superior`` are supported and mapped to RAS by
   RAS = diag(-1, -1, 1) LPS (diag(-1, 1, 1) for LAS).
-- DICOM series are not read (no DICOM reader is installed); convert them to NIfTI or NRRD.
+- DICOM series (a folder of slices, pydicom): ImagePositionPatient, ImageOrientationPatient
+  and PixelSpacing, LPS mapped to RAS the same way (:mod:`needle_ompl.scenes.dicom_series`).
 
 The same anatomy written as NIfTI and as NRRD therefore imports to the same world positions.
 
@@ -94,28 +95,32 @@ class LabelMap:
 
 
 def read_label_map(path: str | Path) -> LabelMap:
-    """Read a NIfTI or NRRD label map into the RAS world frame (cached per file version)."""
+    """Read a NIfTI or NRRD label map, or a folder holding a DICOM series, into the RAS world
+    frame (cached per file version)."""
     path = Path(path)
-    if path.is_dir():
-        raise InputError(str(path), "", "DICOM series are not supported (no DICOM reader installed); "
-                         "convert to NIfTI or NRRD, e.g. with dcm2niix")
     if not path.exists():
         raise InputError(str(path), "", "no such file")
-    return _read_cached(str(path.resolve()), path.stat().st_mtime_ns)
+    files = [path, *path.iterdir()] if path.is_dir() else [path]
+    stamp = max(f.stat().st_mtime_ns for f in files)
+    return _read_cached(str(path.resolve()), stamp)
 
 
 @functools.lru_cache(maxsize=8)
 def _read_cached(path: str, mtime_ns: int) -> LabelMap:  # noqa: ARG001 (cache key)
     name = path.lower()
-    if name.endswith((".nii", ".nii.gz")):
+    if Path(path).is_dir():
+        from needle_ompl.scenes.dicom_series import read_dicom_series
+
+        data, affine = read_dicom_series(path)
+    elif name.endswith((".nii", ".nii.gz")):
         data, affine = _read_nifti(path)
     elif name.endswith((".nrrd", ".nhdr")):
         data, affine = _read_nrrd(path)
     elif name.endswith(".dcm"):
-        raise InputError(path, "", "DICOM is not supported (no DICOM reader installed); "
-                         "convert to NIfTI or NRRD, e.g. with dcm2niix")
+        raise InputError(path, "", "a DICOM series is read from its folder: name the folder, not a slice")
     else:
-        raise InputError(path, "", "unknown image format (expected .nii, .nii.gz, .nrrd or .nhdr)")
+        raise InputError(path, "", "unknown image format (expected .nii, .nii.gz, .nrrd, .nhdr "
+                         "or a DICOM series folder)")
     if not np.all(np.isfinite(affine)) or abs(np.linalg.det(affine[:3, :3])) < 1e-12:
         raise InputError(path, "affine", "voxel-to-world transform is not invertible")
     data = _integer_labels(path, data)

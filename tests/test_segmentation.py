@@ -60,6 +60,10 @@ def images(tmp_path_factory) -> dict[str, Path]:
     seg.write_nifti(out["nii"], lab, A)
     seg.write_nrrd(out["lps"], lab, A)
     seg.write_nrrd(out["ras"], lab, A, "right-anterior-superior")
+    from needle_ompl.scenes.dicom_series import write_dicom_series
+
+    write_dicom_series(d / "spheres_dicom", lab, A)
+    out["dicom"] = d / "spheres_dicom"
     return out
 
 
@@ -68,9 +72,15 @@ def test_nifti_and_nrrd_import_to_the_same_world_positions(images):
     import nrrd
 
     assert nrrd.read_header(str(images["lps"]))["space"] == "left-posterior-superior"
+    ref = maps["nii"]
+    idx = np.argwhere(np.ones(ref.data.shape, bool))
+    centres = idx @ ref.affine[:3, :3].T + ref.affine[:3, 3]
     for lm in maps.values():
-        assert np.array_equal(lm.data, maps["nii"].data)
-        assert np.allclose(lm.affine, sphere_affine(), atol=1e-4)
+        # every voxel centre of the NIfTI holds the same label in every import
+        assert np.array_equal(lm.labels_at(centres), ref.data.reshape(-1))
+        if lm is not maps["dicom"]:  # DICOM orders slices along its normal, so may flip k
+            assert np.array_equal(lm.data, ref.data)
+            assert np.allclose(lm.affine, sphere_affine(), atol=1e-4)
         for k in range(3):
             vox = np.argwhere(lm.data == k + 1)
             centroid = (vox @ lm.affine[:3, :3].T + lm.affine[:3, 3]).mean(axis=0)
@@ -243,3 +253,10 @@ def test_bad_inputs_name_the_file_and_field(images, tmp_path):
         assert err.value.source == str(path.resolve()) and err.value.field == field
     with pytest.raises(InputError, match="DICOM"):
         seg.read_label_map(tmp_path)
+    from needle_ompl.scenes.dicom_series import write_dicom_series
+
+    files = write_dicom_series(tmp_path / "gap", np.asarray(lab, np.uint8)[:, :, :6], np.eye(4))
+    files[3].unlink()  # a missing slice leaves a gap
+    with pytest.raises(InputError) as err:
+        seg.read_label_map(tmp_path / "gap")
+    assert err.value.field == "ImagePositionPatient" and "evenly" in str(err.value)

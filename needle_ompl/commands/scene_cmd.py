@@ -22,9 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rs.add_argument("--force-model", default="shear-double", help="preset name")
     rs.add_argument("--out", required=True, metavar="SCENE.yaml")
     rs.set_defaults(make=_random_spheres)
-    fs = sub.add_parser("from-segmentation", help="a scene from a label-map image (NIfTI or NRRD); "
-                        "coordinates in the image's world frame (RAS mm)")
-    fs.add_argument("image", help="label map (.nii, .nii.gz, .nrrd, .nhdr)")
+    fs = sub.add_parser("from-segmentation", help="a scene from a label-map image (NIfTI, NRRD or a DICOM "
+                        "series); coordinates in the image's world frame (RAS mm)")
+    fs.add_argument("image", help="label map (.nii, .nii.gz, .nrrd, .nhdr) or a DICOM series folder")
     fs.add_argument("--obstacle-labels", required=True, metavar="L,L,...")
     fs.add_argument("--tissue-labels", metavar="L:MU:F_C,...",
                     help="tissue per label (mu, f_c); labels may be joined with + (3+4:0.2:40)")
