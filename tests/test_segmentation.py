@@ -188,12 +188,12 @@ def test_scene_round_trip_and_tissue_lookup(images, tmp_path):
 def test_cli_from_segmentation_writes_a_plannable_scene(images, tmp_path):
     out = tmp_path / "cli.yaml"
 
-    def cli(insertion):
+    def cli(insertion, *extra):
         return subprocess.run(
             [sys.executable, "-m", "needle_ompl.cli", "scene", "from-segmentation", str(images["lps"]),
              "--obstacle-labels", "1,2,3", "--tissue-labels", "4:0.2:40",
              "--insertion", ",".join(map(str, insertion)), "--target", ",".join(map(str, TARGET)),
-             "--target-direction", "0,0,1", "--out", str(out)], capture_output=True, text=True)
+             "--target-direction", "0,0,1", "--out", str(out), *extra], capture_output=True, text=True)
 
     r = cli(INSERTION)
     assert r.returncode == 0, r.stderr
@@ -206,6 +206,16 @@ def test_cli_from_segmentation_writes_a_plannable_scene(images, tmp_path):
     r = cli(CENTRES[0])
     assert r.returncode == 2 and "insertion.position" in r.stderr and "inside" in r.stderr
     assert r.stdout == "" and not out.exists()
+    # a body-surface patch: enter anywhere on a 12 mm disc normal to +z, within 0.4 rad of it
+    r = cli(INSERTION, "--insertion-normal", "0,0,1", "--max-angle", "0.4", "--patch-radius", "12")
+    assert r.returncode == 0, r.stderr
+    scene = scene_mod.load(out)
+    assert scene.insertion_radius == 12.0
+    res = planning.plan(scene, "force", "rgrrt", 2.0, seed=0)
+    base = res.path.start_position
+    assert abs(base[2] - INSERTION[2]) <= 0.5 and np.hypot(*(base - INSERTION)[:2]) <= 12.5
+    assert np.arccos(res.path.start_rotation[2, 2]) <= 0.4 + 1e-6
+    assert cli(INSERTION, "--patch-radius", "12").returncode == 2
 
 
 def test_bad_inputs_name_the_file_and_field(images, tmp_path):

@@ -29,6 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fs.add_argument("--tissue-labels", metavar="L:MU:F_C,...",
                     help="tissue per label (mu, f_c); labels may be joined with + (3+4:0.2:40)")
     fs.add_argument("--insertion", required=True, metavar="X,Y,Z")
+    fs.add_argument("--insertion-normal", metavar="DX,DY,DZ",
+                    help="inward body-surface normal at the insertion site (with --max-angle)")
+    fs.add_argument("--max-angle", type=float, metavar="RAD", help="largest angle to the normal")
+    fs.add_argument("--patch-radius", type=float, default=0.0, metavar="MM",
+                    help="enter anywhere on a disc of this radius around --insertion (a body-surface patch)")
     fs.add_argument("--target", required=True, metavar="X,Y,Z")
     fs.add_argument("--target-direction", required=True, metavar="DX,DY,DZ")
     fs.add_argument("--needle-from", metavar="SCENE.yaml", help="take needle and force model from this scene")
@@ -99,6 +104,14 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
         "bounds": {"low": [min(v) - 5.0 for v in zip(low, insertion, target, strict=True)],
                    "high": [max(v) + 5.0 for v in zip(high, insertion, target, strict=True)]},
     }
+    if args.insertion_normal is not None or args.max_angle is not None or args.patch_radius:
+        if args.insertion_normal is None or args.max_angle is None:
+            raise InputError("--insertion-normal", "", "--insertion-normal and --max-angle go together "
+                             "(and --patch-radius needs both)")
+        obj["insertion"].update(direction=_numbers("--insertion-normal", args.insertion_normal, 3),
+                                max_angle=args.max_angle)
+        if args.patch_radius:
+            obj["insertion"]["radius"] = args.patch_radius
     if args.tissue_labels:
         obj["tissue"] = _tissue(args.tissue_labels)
     if args.needle_from:
