@@ -5,7 +5,8 @@ reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart),
 (bottleneck cost, mN/mm), ``insertion_force`` (mN), ``shear_depth`` (mm or null), ``length``
 (mm), ``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
 per improved solution: ``time``, ``max_force``, ``length``, ``c_max``), ``needle``,
-``force_model``, ``scene`` and ``stats``.
+``force_model``, ``scene`` and ``stats``; optionally ``tree`` (RG-RRT's search tree as
+[[x0, y0, z0], [x1, y1, z1]] node-to-parent chords, mm).
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ class PlanResult:
     trace: list[Any] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
     interrupted: bool = False
+    tree: np.ndarray | None = None
+    """RG-RRT's final search tree as (M, 2, 3) node-to-parent segments (mm), when kept."""
 
     @property
     def solved(self) -> bool:
@@ -66,8 +69,10 @@ def seed_ompl(seed: int) -> None:
 
 def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_budget: float = 10.0,
          seed: int = 0, epsilon: float = 1e-4, on_solution: Callable[[Any], None] | None = None,
-         planner_options: dict[str, Any] | None = None) -> PlanResult:
+         planner_options: dict[str, Any] | None = None, keep_tree: bool = False) -> PlanResult:
     """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
+
+    With ``keep_tree`` an RG-RRT run also returns its search tree (node-to-parent chords).
 
     SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
     """
@@ -98,8 +103,12 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     stats = {"wall_time": time.perf_counter() - t0, "first_solution_time": driver.first_solution_time,
              "solutions": len(driver.trace)}
     stats.update(getattr(inner, "stats", {}))
+    tree = getattr(inner, "tree", None)
+    edges = None
+    if keep_tree and tree is not None and tree.n > 1:
+        edges = np.stack([tree.pos[tree.parent[1:tree.n]], tree.pos[1:tree.n]], axis=1)
     return PlanResult(scene, objective, planner, seed, time_budget, epsilon, driver.best_path,
-                      list(driver.trace), stats, stop["interrupted"])
+                      list(driver.trace), stats, stop["interrupted"], edges)
 
 
 def _main_thread() -> bool:
@@ -149,4 +158,6 @@ def plan_to_dict(result: PlanResult) -> dict[str, Any]:
         "stats": {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                   for k, v in result.stats.items()},
     })
+    if result.tree is not None:
+        out["tree"] = np.round(result.tree, 3).tolist()
     return out

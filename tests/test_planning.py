@@ -159,3 +159,20 @@ def test_force_command_reads_a_plan(tmp_path):
     plan = json.loads(out.read_text())
     assert json.loads(r.stdout)["cost"] == pytest.approx(plan["max_force"], rel=1e-12)
     assert np.isfinite(plan["insertion_force"])
+
+
+def test_plan_can_carry_its_search_tree(tmp_path):
+    out = tmp_path / "tree.json"
+    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "plan", str(ROOT / "scenes/default.yaml"),
+                        "--time", "0.5", "--tree", "--out", str(out)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(out.read_text())
+    edges = np.array(plan["tree"])
+    assert edges.ndim == 3 and edges.shape[1:] == (2, 3) and len(edges) == plan["stats"]["nodes"] - 1
+    # every edge is a chord of a backward arc of at most the extension step, except the exact
+    # connections to the insertion site; the tree is rooted at the target
+    lengths = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
+    at_insertion = np.linalg.norm(edges[:, 1] - np.zeros(3), axis=1) < 1e-3
+    assert lengths[~at_insertion].max() <= 10.0 + 2e-3  # coordinates are rounded to 1 um
+    assert np.any(np.linalg.norm(edges[:, 0] - plan["scene"]["target"], axis=1) < 1e-3)

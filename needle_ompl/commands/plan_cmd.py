@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epsilon", type=float, default=1e-4, help="threshold factor: c_max = C/(1+eps)")
     parser.add_argument("--out", metavar="PLAN.json", help="write the plan here")
     parser.add_argument("--view", action="store_true", help="open the viewer on the result")
+    parser.add_argument("--tree", action="store_true",
+                        help="store RG-RRT's search tree in the plan (drawn by the viewer)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"\r  {entry.time:7.2f} s  best max force {entry.max_force:10.4g} mN/mm  "
                   f"length {entry.length:8.3f} mm", end="", file=sys.stderr, flush=True)
 
-    result = planning.plan(scene, args.cost, args.planner, args.time, args.seed, args.epsilon, show)
+    result = planning.plan(scene, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
+                           keep_tree=args.tree)
     if live and result.trace:
         print(file=sys.stderr)
     plan = planning.plan_to_dict(result)
