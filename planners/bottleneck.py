@@ -7,10 +7,11 @@
         report pi
 
 Every improved solution is added to this planner's problem definition and to ``trace``
-(time since the start of ``solve``, bottleneck force, length, and the c_max in force when it
-was found). The inner planner works on its own ProblemDefinition; OMPL's planners are cleared
-before each call (a fresh tree, as the paper calls ALG anew), RG-RRT keeps its tree (nodes above
-the new threshold stop being candidates) and restarts on its own iteration limit.
+(time since the start of ``solve`` at which the inner planner returned it, bottleneck force,
+length, and the c_max in force when it was found). The inner planner works on its own
+ProblemDefinition; OMPL's planners are cleared before each call (a fresh tree, as the paper
+calls ALG anew), RG-RRT keeps its tree (nodes above the new threshold stop being candidates)
+and restarts on its own iteration limit.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ class BottleneckPlanner(ob.Planner):
             self.inner.solve(ptc)
             if not pdef.hasExactSolution():
                 break
+            found = time.perf_counter() - t0  # when the inner planner had it, before bookkeeping
             path = prob.finish(type(pdef.getSolutionPath())(pdef.getSolutionPath()))
             cost = path_cost_value(path)
             pdef.clearSolutionPaths()
@@ -95,7 +97,7 @@ class BottleneckPlanner(ob.Planner):
             if not cost <= prob.threshold.value or not _reaches_insertion(prob, path):
                 continue
             needle_path = prob.path_from_control(path)
-            entry = TraceEntry(time.perf_counter() - t0,
+            entry = TraceEntry(found,
                                force.bottleneck_cost(needle_path.curvature, needle_path.length, prob.params,
                                                      needle_path.tissue),
                                needle_path.total_length, prob.threshold.value, cost)
