@@ -22,6 +22,7 @@ Runs go to local worker processes (spawn; default one per core) or, with ``sched
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -84,9 +85,15 @@ def _scene_for(study: Study, index: int):
         from .scenes.random_spheres import random_spheres_scene
 
         return random_spheres_scene(study.seed + index)
+    return _scene_file(study.scene)
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_file(path: str):
+    """A scene file read once per worker (scenes are immutable; runs differ only by seed)."""
     from . import scene as scene_mod
 
-    return scene_mod.load(study.scene)
+    return scene_mod.load(path)
 
 
 def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
