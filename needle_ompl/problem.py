@@ -121,9 +121,11 @@ class NeedleProblem:
 
     def entry_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float) -> bool:
         """The final backward arc enters at an admissible angle, inside the body, collision-free."""
-        _, R0 = arc_apply(p, R, kappa, phi, -length)
-        return (self.region.admits_direction(R0[:, 2])
-                and self.region.arc_inside(p, R, kappa, phi, -length)
+        if self.region.direction is not None:
+            _, R0 = arc_apply(p, R, kappa, phi, -length)
+            if not self.region.admits_direction(R0[:, 2]):
+                return False
+        return (self.region.arc_inside(p, R, kappa, phi, -length)
                 and self.world.arc_free(p, R, kappa, phi, -length, self.radius))
 
     def connection(self, p: np.ndarray, R: np.ndarray, t: Tracks) -> Connection | None:

@@ -7,7 +7,7 @@
         report pi
 
 Every improved solution is added to this planner's problem definition and to ``trace``
-(time since the start of ``solve`` at which the inner planner returned it, bottleneck force,
+(time since the inner planner was set up at which it returned the solution, bottleneck force,
 length, and the c_max in force when it was found). The inner planner works on its own
 ProblemDefinition; OMPL's planners are cleared before each call (a fresh tree, as the paper
 calls ALG anew), RG-RRT keeps its tree (nodes above the new threshold stop being candidates)
@@ -78,11 +78,11 @@ class BottleneckPlanner(ob.Planner):
 
     def solve(self, ptc) -> ob.PlannerStatus:
         prob = self.problem
-        t0 = time.perf_counter()
         prob.threshold.value = math.inf
         pdef = self._inner_pdef()
         self.inner.setProblemDefinition(pdef)
         self.inner.setup()
+        t0 = time.perf_counter()  # like ompl.tools.Benchmark, time the search, not the setup
         solved = False
         while not ptc.eval():
             self.inner.solve(ptc)
