@@ -31,7 +31,7 @@ import numpy as np
 from .errors import InputError
 from .force import Tissue
 from .geometry import arc_apply, arc_points, frame_from_direction
-from .validate import mapping, number, require, vector
+from .validate import mapping, number, read_text, require, vector
 
 PATH_FORMAT = "needle-ompl/path"
 PLAN_FORMAT = "needle-ompl/plan"
@@ -225,12 +225,7 @@ def _start_frame(obj: Any, source: str) -> tuple[np.ndarray, np.ndarray]:
 def read_json(path: str | Path) -> Any:
     """Parse a JSON file; missing, unreadable or malformed files name the file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(str(path), "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(str(path), "", f"cannot read: {exc}") from None
+    text = read_text(path)
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:

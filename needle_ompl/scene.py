@@ -38,7 +38,7 @@ from .errors import InputError
 from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
 from .scenes.segmentation import check_tissue  # importing it also registers ``type: segmentation``
-from .validate import mapping, no_unknown_keys, number, require, vector
+from .validate import mapping, no_unknown_keys, number, read_text, require, vector
 
 SCENE_FORMAT = "needle-ompl/scene"
 
@@ -230,12 +230,7 @@ def check_feasible(scene: Scene) -> None:
 def load(path: str | Path) -> Scene:
     """Read a scene file (YAML or JSON)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(str(path), "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(str(path), "", f"cannot read: {exc}") from None
+    text = read_text(path)
     try:
         obj = yaml.safe_load(text)
     except yaml.YAMLError as exc:

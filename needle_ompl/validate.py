@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -68,3 +69,13 @@ def no_unknown_keys(source: str, obj: Mapping[str, Any], allowed: set[str], pref
     for key in obj:
         if key not in allowed:
             raise InputError(source, prefix + str(key), "unknown key")
+
+
+def read_text(path: Path) -> str:
+    """A file's text; a missing or unreadable file raises InputError naming it."""
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise InputError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), "", f"cannot read: {exc}") from None
