@@ -30,10 +30,3 @@ class MaxForceObjective(ob.OptimizationObjective):
 
     def identityCost(self) -> ob.Cost:
         return ob.Cost(0.0)
-
-    def path_cost(self, path) -> float:
-        """Max-combine over a PathControl's states (PathControl.cost is a stub in OMPL 2.0.1)."""
-        c = self.identityCost()
-        for i in range(1, path.getStateCount()):
-            c = self.combineCosts(c, self.motionCost(path.getState(i - 1), path.getState(i)))
-        return c.value()

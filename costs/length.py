@@ -29,10 +29,3 @@ class LengthObjective(ob.OptimizationObjective):
 
     def identityCost(self) -> ob.Cost:
         return ob.Cost(0.0)
-
-    def path_cost(self, path) -> float:
-        """Sum-combine over a PathControl's states."""
-        c = self.identityCost()
-        for i in range(1, path.getStateCount()):
-            c = self.combineCosts(c, self.motionCost(path.getState(i - 1), path.getState(i)))
-        return c.value()
