@@ -295,7 +295,8 @@ def _child_main(argv: list[str]) -> int:
             self.zmq_stream = ZMQStream(sock)
             self.zmq_stream.on_recv(self.handle_zmq)
             sockets = tornado.netutil.bind_sockets(args.port, address=LOOPBACK, family=socket.AF_INET)
-            tornado.httpserver.HTTPServer(self.app).add_sockets(sockets)
+            self.http = tornado.httpserver.HTTPServer(self.app)
+            self.http.add_sockets(sockets)
             self.fileserver_port = sockets[0].getsockname()[1]
             self.web_url = f"http://{LOOPBACK}:{self.fileserver_port}/static/"
             self.tree = SceneTree()
@@ -308,6 +309,17 @@ def _child_main(argv: list[str]) -> int:
                 (ID_ROUTE, IdHandler),
                 (r"/", SceneSocket, {"bridge": self}),
             ])
+
+        def close(self) -> None:
+            """Close both listening sockets now, while this process runs.
+
+            Left to process exit, the kernel may finish closing a listening socket a few ms
+            after the process is already a zombie (under load it was seen to accept a
+            connection then), so "server gone" would not yet mean "port closed".
+            """
+            self.http.stop()
+            self.zmq_stream.close(linger=0)
+            self.context.term()  # returns once libzmq's I/O thread has closed the ZMQ port
 
         def send_scene(self, websocket: Any) -> None:
             for _, _, data in commands(self.tree):
@@ -343,6 +355,7 @@ def _child_main(argv: list[str]) -> int:
     for sig in (signal.SIGTERM, signal.SIGHUP):
         loop.asyncio_loop.add_signal_handler(sig, loop.stop)
     loop.start()
+    bridge.close()
     return 0
 
 
