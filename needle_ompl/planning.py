@@ -72,6 +72,8 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
          planner_options: dict[str, Any] | None = None, keep_tree: bool = False) -> PlanResult:
     """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
 
+    The budget starts after the setup (problem, collision world, planner, compiled checks),
+    whose duration is ``stats["setup_time"]``; ``stats["wall_time"]`` is the search's.
     With ``keep_tree`` an RG-RRT run also returns its search tree (node-to-parent chords).
 
     SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
@@ -80,28 +82,30 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     seed_ompl(seed)
+    t_setup = time.perf_counter()
     problem = NeedleProblem(scene, objective)
     factory = plugins.planner_factory(planner)
     inner = factory(problem.si, problem, seed=seed, **(planner_options or {}))
     driver = BottleneckPlanner(problem.si, problem, inner, epsilon, on_solution)
     problem.ss.setPlanner(driver)
+    problem.ss.setup()  # builds the collision world and loads every compiled check
+    setup_time = time.perf_counter() - t_setup
     stop = {"interrupted": False}
-    t0 = time.perf_counter()
 
     def handler(signum, frame):  # noqa: ARG001
         stop["interrupted"] = True
 
+    previous = signal.signal(signal.SIGINT, handler) if _main_thread() else None
+    t0 = time.perf_counter()  # the budget starts once everything is set up
     ptc = ob.PlannerTerminationCondition(
         lambda: stop["interrupted"] or time.perf_counter() - t0 >= time_budget)
-    previous = signal.signal(signal.SIGINT, handler) if _main_thread() else None
     try:
-        problem.ss.setup()
         driver.solve(ptc)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    stats = {"wall_time": time.perf_counter() - t0, "first_solution_time": driver.first_solution_time,
-             "solutions": len(driver.trace)}
+    stats = {"setup_time": setup_time, "wall_time": time.perf_counter() - t0,
+             "first_solution_time": driver.first_solution_time, "solutions": len(driver.trace)}
     stats.update(getattr(inner, "stats", {}))
     tree = getattr(inner, "tree", None)
     edges = None

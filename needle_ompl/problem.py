@@ -6,11 +6,16 @@ if one collision-free backward arc with kappa <= kappa_max (and cost within the 
 reaches the insertion site exactly. Every condition sits in ``distanceGoal``, which is all the
 C++ planners consult. The validity checker enforces bounds, collision, the maximum insertion
 length and cost-to-come <= the current threshold ``c_max`` (:class:`Threshold`).
+
+Lifetime: OMPL's C++ side holds the goal and the planners, so they refer back to the problem
+weakly (a strong reference would be a cycle through C++ that Python's collector cannot see,
+and nanobind reports it as leaked at exit). Keep the NeedleProblem while its ``ss`` is used.
 """
 
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,6 +93,16 @@ class NeedleProblem:
         self.ss.setStartState(start)
         self.ss.setGoal(InsertionGoal(self.si, self))
         self.ss.setOptimizationObjective(self.make_objective())
+
+    def warm(self) -> None:
+        """Run every compiled (numba) check a plan uses once, so their code is loaded during
+        setup rather than in the first timed search: the world's point and arc checks, the
+        entry-arc geometry and the force step."""
+        p, R = np.array(self.scene.target, float), np.array(self.target_rotation, float)
+        self.world.clearance(p[None, :])
+        self.world.arc_free(p, R, 0.0, 0.0, -1e-3, self.radius)
+        self.connection(p, R, Tracks())
+        self.edge_forces(-1.0, -1.0, 0.0, p, R, 0.0, 0.0, 1e-3)
 
     def make_objective(self) -> ob.OptimizationObjective:
         from .plugins import cost_class
@@ -225,7 +240,7 @@ class InsertionGoal(ob.GoalRegion):
 
     def __init__(self, si: oc.SpaceInformation, problem: NeedleProblem) -> None:
         super().__init__(si)
-        self._problem = problem
+        self._problem = weakref.proxy(problem)
         self.setThreshold(problem.scene.insertion_tolerance)
 
     def distanceGoal(self, state) -> float:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -50,7 +51,7 @@ class BottleneckPlanner(ob.Planner):
         super().__init__(si, name or f"Bottleneck[{inner.getName()}]")
         if not epsilon > 0:
             raise ValueError("epsilon must be positive")
-        self.problem = problem
+        self.problem = weakref.proxy(problem)
         self.inner = inner
         self.epsilon = float(epsilon)
         self.on_solution = on_solution
@@ -58,13 +59,29 @@ class BottleneckPlanner(ob.Planner):
         self.best_path: NeedlePath | None = None
         self.first_solution_time: float | None = None
         self._keeps_tree = hasattr(inner, "tree")
+        self._pdef: ob.ProblemDefinition | None = None
+
+    def setup(self) -> None:
+        """Set up the inner planner on its own ProblemDefinition and load every compiled
+        check the search uses (:meth:`NeedleProblem.warm`), outside any time budget."""
+        super().setup()
+        self._prepare_inner()
+        self.problem.warm()
 
     def clear(self) -> None:
         super().clear()
         self.inner.clear()
+        self._pdef = None
         self.trace = []
         self.best_path = None
         self.first_solution_time = None
+
+    def _prepare_inner(self) -> ob.ProblemDefinition:
+        if self._pdef is None:
+            self._pdef = self._inner_pdef()
+            self.inner.setProblemDefinition(self._pdef)
+            self.inner.setup()
+        return self._pdef
 
     def _inner_pdef(self) -> ob.ProblemDefinition:
         pdef = ob.ProblemDefinition(self.getSpaceInformation())
@@ -79,9 +96,8 @@ class BottleneckPlanner(ob.Planner):
     def solve(self, ptc) -> ob.PlannerStatus:
         prob = self.problem
         prob.threshold.value = math.inf
-        pdef = self._inner_pdef()
-        self.inner.setProblemDefinition(pdef)
-        self.inner.setup()
+        pdef = self._prepare_inner()
+        pdef.clearSolutionPaths()
         t0 = time.perf_counter()  # like ompl.tools.Benchmark, time the search, not the setup
         solved = False
         while not ptc.eval():

@@ -19,6 +19,7 @@ the new threshold simply stop being candidates.
 from __future__ import annotations
 
 import time
+import weakref
 
 import numpy as np
 from ompl import base as ob
@@ -47,7 +48,7 @@ class RGRRT(ob.Planner):
                  goal_bias: float = DEFAULT_GOAL_BIAS, iteration_limit: int = DEFAULT_ITERATION_LIMIT,
                  seed: int | None = None, connect_every_node: bool = True, name: str = "RGRRT") -> None:
         super().__init__(si, name)
-        self.problem = problem
+        self.problem = weakref.proxy(problem)
         self.step = float(step)
         self.goal_bias = float(goal_bias)
         self.initial_limit = int(iteration_limit)
@@ -58,6 +59,20 @@ class RGRRT(ob.Planner):
         self._reset_search()
 
     # -- OMPL interface -------------------------------------------------------------------
+
+    def setup(self) -> None:
+        """Plant the root and run the search kernels once on it (nearest reachable node,
+        backward arc, the swept-tube check), so they are loaded before the first solve."""
+        super().setup()
+        if self.tree.n == 0:
+            self._add_root()
+        t = self.tree
+        prob = self.problem
+        q = t.pos[0] - t.rot[0][:, 2]
+        nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, prob.threshold.value,
+                          prob.scene.needle.kappa_max, prob.scene.needle.max_length)
+        backward_arc(t.pos[0], t.rot[0], 0.0, 0.0, 1e-3)
+        prob.world.arc_free(t.pos[0], t.rot[0], 0.0, 0.0, -1e-3, prob.radius, CHECK_SPACING)
 
     def clear(self) -> None:
         super().clear()

@@ -1,6 +1,7 @@
 """Benchmark: RG-RRT against OMPL's oc.RRT and oc.KPIECE1 on seeded random sphere scenes.
 
     .venv/bin/python scripts/bench_planner.py [--scenes 20] [--time 10] [--long 60] [--workers 2]
+    .venv/bin/python scripts/bench_planner.py --cold [--baseline REV] [--scenes 20] [--seeds 3]
 
 Every planner runs as the force planner (Algorithm 1 around it) on the same scenes (the paper's
 generator: radii 2-10 mm, at least four spheres, added while the trivial arc stays free,
@@ -13,6 +14,14 @@ scene with restarts disabled (a restart empties the tree every 10,000 unsuccessf
 so the normal runs seldom hold 5,000 nodes): iterations over wall time while the tree grows from
 5,000 to 6,000 nodes, sampled at every termination check (every 256 iterations). Prints one
 table and writes the raw records as JSON.
+
+``--cold`` measures what a user sees from a fresh process instead: ``needle-ompl plan SCENE
+--time 1`` as a new process per (scene, seed), one at a time, for this checkout and, side by
+side in the same run, for git revision ``--baseline`` (built into ``out/baseline-REV`` and run
+through PYTHONPATH with the same interpreter and packages). Per run it reads the plan's
+``first_solution_time`` (seconds of budget time to the first solution) and ``setup_time``,
+and times the whole process; both code bases run once untimed first, so their numba caches
+exist (a fresh clone compiles once, then loads the cache like here).
 """
 
 from __future__ import annotations
@@ -21,9 +30,15 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PLANNERS = ("rgrrt", "ompl-rrt", "ompl-kpiece")
 RATE = "rgrrt-rate"
@@ -98,14 +113,99 @@ def _median(values: list[float]) -> float:
     return statistics.median(values) if values else math.nan
 
 
+def _baseline_site(rev: str) -> Path:
+    """``needle_ompl`` of git revision ``rev``, installed (not editable) into out/baseline-REV/site."""
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    base = ROOT / "out" / f"baseline-{sha}"
+    site = base / "site"
+    if not (site / "needle_ompl").is_dir():
+        src = base / "src"
+        src.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha], check=True, capture_output=True)
+        subprocess.run(["tar", "-x", "-C", str(src)], input=archive.stdout, check=True)
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site),
+                        str(src)], check=True)
+    return site
+
+
+def _cold_run(scene: Path, seed: int, env: dict[str, str]) -> dict:
+    """One fresh ``needle-ompl plan SCENE --time 1`` process: its wall time and plan stats."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "plan.json"
+        t0 = time.perf_counter()
+        cmd = [sys.executable, "-m", "needle_ompl.cli", "plan", str(scene), "--time", "1",
+               "--seed", str(seed), "--out", str(out)]
+        # cwd outside the checkout: from its root, `python -m` would import this checkout's package
+        proc = subprocess.run(cmd, env=env, cwd=tmp, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode not in (0, 3):
+            raise RuntimeError(f"plan failed ({proc.returncode}): {proc.stderr.strip()}")
+        stats = json.loads(out.read_text())["stats"]
+    return {"wall": wall, "first": stats.get("first_solution_time"), "setup": stats.get("setup_time")}
+
+
+def cold(args: argparse.Namespace) -> None:
+    """Fresh-process first solutions and whole-process wall times, this code vs ``--baseline``."""
+    from needle_ompl import scene as scene_mod
+    from needle_ompl.scenes.random_spheres import random_spheres_scene
+
+    codes = {"this": {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}}
+    if args.baseline:
+        site = _baseline_site(args.baseline)
+        codes[f"baseline {args.baseline}"] = {**codes["this"], "PYTHONPATH": str(site)}
+    folder = Path(tempfile.mkdtemp(prefix="bench-cold-"))
+    scenes = []
+    for i in range(args.scenes):
+        path = folder / f"spheres-{i}.yaml"
+        scene_mod.save(path, random_spheres_scene(i))
+        scenes.append(path)
+    for env in codes.values():
+        _cold_run(scenes[0], 0, env)  # numba caches exist before anything is timed
+    records = []
+    for path in scenes:
+        for seed in range(args.seeds):
+            for name, env in codes.items():
+                records.append({"scene": path.stem, "seed": seed, "code": name, **_cold_run(path, seed, env)})
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(records, indent=1))
+    keys = {(r["scene"], r["seed"]) for r in records}
+    both = {k for k in keys if all(r["first"] is not None for r in records if (r["scene"], r["seed"]) == k)}
+    print(f"fresh processes: {args.scenes} sphere scenes x {args.seeds} seeds, plan --time 1, one at a time")
+    print(f"{'code':24s} {'solved':>7s} {'median first (ms)':>18s} {'max first (ms)':>15s} "
+          f"{'median setup (s)':>17s} {'median wall (s)':>16s} {'max wall (s)':>13s}")
+    medians = {}
+    for name in codes:
+        rows = [r for r in records if r["code"] == name]
+        firsts = [r["first"] * 1e3 for r in rows if (r["scene"], r["seed"]) in both]
+        medians[name] = _median(firsts)
+        setups = [r["setup"] for r in rows if r["setup"] is not None]
+        print(f"{name:24s} {sum(r['first'] is not None for r in rows):>3d}/{len(rows):<3d} "
+              f"{medians[name]:>18.2f} {max(firsts, default=math.nan):>15.2f} "
+              f"{_median(setups) if setups else math.nan:>17.3f} {_median([r['wall'] for r in rows]):>16.2f} "
+              f"{max(r['wall'] for r in rows):>13.2f}")
+    if len(codes) == 2:
+        a, b = list(medians)
+        print(f"median first solution (runs solved by both, n={len(both)}): {medians[b] / medians[a]:.0f}x "
+              f"sooner than {b}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--cold", action="store_true", help="fresh-process first solutions (see docstring)")
+    ap.add_argument("--baseline", metavar="REV", help="with --cold: git revision to compare against")
+    ap.add_argument("--seeds", type=int, default=3, help="with --cold: seeds per scene")
     ap.add_argument("--scenes", type=int, default=20)
     ap.add_argument("--time", type=float, default=10.0)
     ap.add_argument("--long", type=float, default=60.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("out/bench_planner.json"))
     args = ap.parse_args()
+    if args.cold:
+        if args.out == Path("out/bench_planner.json"):
+            args.out = Path("out/bench_planner_cold.json")
+        cold(args)
+        return
     jobs = [(seed, kind, args.time, args.long) for seed in range(args.scenes) for kind in (*PLANNERS, RATE)]
     jobs.sort(key=lambda j: j[1] != "rgrrt")  # long runs first keeps the pool busy to the end
     ctx = mp.get_context("spawn")

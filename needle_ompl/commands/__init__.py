@@ -1,1 +1,22 @@
-"""Command modules: each defines NAME, HELP, add_arguments(parser) and run(args) -> exit code."""
+"""Command modules: each defines ``add_arguments(parser)`` and ``run(args) -> exit code``.
+
+:data:`COMMANDS` names them without importing them, so ``needle-ompl --help`` and
+``--version`` load no numerical library; only the command that runs is imported.
+"""
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "bench": ("bench_cmd", "benchmark planners with ompl.tools.Benchmark; write logs and an SQLite database"),
+    "bench-data": ("bench_data_cmd",
+                   "write SYNTHETIC gel-phantom insertion runs generated from known parameters (for fit)"),
+    "experiment": ("experiment_cmd",
+                   "force planner vs length planner over many scenes (parallel, resumable), and its report"),
+    "fit": ("fit_cmd",
+            "fit the force model to insertion runs by insertion force or by labelled shearing depth"),
+    "force": ("force_cmd", "evaluate the shaft-to-tissue forces along a path or plan file"),
+    "plan": ("plan_cmd",
+             "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"),
+    "plot": ("plot_cmd", "write figures of plans: force profiles, cost versus time, projections (PNG, PDF)"),
+    "scene": ("scene_cmd", "generate a scene file (random-spheres, from-segmentation, lung-phantom)"),
+    "view": ("view_cmd", "show plans in a 3-D viewer (live in the browser, or a static HTML file)"),
+}
+"""Command name -> (module under this package, one-line help)."""

@@ -9,9 +9,6 @@ from pathlib import Path
 from .. import plugins
 from ..errors import InputError
 
-NAME = "bench"
-HELP = "benchmark planners with ompl.tools.Benchmark; write logs and an SQLite database"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenes", nargs="+", help="scene files")

@@ -19,8 +19,6 @@ from .. import gelbench, params, rundata
 from ..errors import InputError
 from ..path import read_json, write_json_atomic
 
-NAME = "bench-data"
-HELP = "write SYNTHETIC gel-phantom insertion runs generated from known parameters (for fit)"
 MANIFEST = "bench-manifest.json"
 README = "README.txt"
 

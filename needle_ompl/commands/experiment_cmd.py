@@ -20,9 +20,6 @@ from pathlib import Path
 
 from ..errors import InputError
 
-NAME = "experiment"
-HELP = "force planner vs length planner over many scenes (parallel, resumable), and its report"
-
 
 def _common(p: argparse.ArgumentParser, count: str) -> None:
     p.add_argument(count, type=int, required=True, help="number of scenes" if count == "--envs" else

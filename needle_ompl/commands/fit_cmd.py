@@ -28,8 +28,6 @@ from .. import fitting, ranking, rundata
 from ..errors import InputError
 from ..path import write_json_atomic
 
-NAME = "fit"
-HELP = "fit the force model to insertion runs by insertion force or by labelled shearing depth"
 TAU_NOTE = ("tau_D = 1 - 2 K_D / sum D_ij (the paper's printed 2 - K_D / sum D_ij is an erratum); "
             "predicted ties count half a discordant pair, never-shears rank last")
 

@@ -15,9 +15,6 @@ from .. import force, params
 from ..errors import InputError
 from ..path import NeedlePath
 
-NAME = "force"
-HELP = "evaluate the shaft-to-tissue forces along a path or plan file"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="path or plan JSON (segments base -> tip)")

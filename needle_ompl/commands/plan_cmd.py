@@ -10,9 +10,6 @@ from pathlib import Path
 from .. import plugins
 from ..errors import InputError
 
-NAME = "plan"
-HELP = "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene YAML/JSON")
@@ -63,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         write_json_atomic(out, plan)
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
+    extra += f", setup {result.stats['setup_time']:.2f} s"
     if result.solved:
         print(f"solved {scene.name}: max force {plan['max_force']:.4g} mN/mm, "
               f"length {plan['length']:.2f} mm, "

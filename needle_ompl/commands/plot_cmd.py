@@ -17,9 +17,6 @@ from pathlib import Path
 
 from ..errors import InputError
 
-NAME = "plot"
-HELP = "write figures of plans: force profiles, cost versus time, projections (PNG, PDF)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plans", nargs="+", metavar="PLAN.json", help="plan files (needle-ompl plan --out)")

@@ -11,9 +11,6 @@ from typing import Any
 from .. import scene as scene_mod
 from ..errors import InputError
 
-NAME = "scene"
-HELP = "generate a scene file (random-spheres, from-segmentation, lung-phantom)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="generator", required=True, metavar="GENERATOR")

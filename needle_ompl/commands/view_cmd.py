@@ -18,9 +18,6 @@ from pathlib import Path
 
 from ..errors import InputError
 
-NAME = "view"
-HELP = "show plans in a 3-D viewer (live in the browser, or a static HTML file)"
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plans", nargs="+", metavar="PLAN.json", help="plan files (needle-ompl plan --out)")
