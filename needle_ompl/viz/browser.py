@@ -16,6 +16,7 @@ import os
 import re
 import select
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -109,6 +110,13 @@ def screenshot(page: Any, path: str | Path | None = None) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
+def _as_foreground_job() -> None:
+    """In the child before exec: SIGINT as a terminal's foreground job has it. A caller that
+    was itself started in the background (``cmd &`` in a script, nohup) ignores SIGINT, and an
+    ignored signal stays ignored across exec, so Ctrl-C would never reach the command."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_cli(args: Sequence[str], timeout: float = 60.0) -> tuple[subprocess.Popen, str]:
     """Run ``needle-ompl ARGS`` in its own session (so a caller can signal its process group
     like a terminal's Ctrl-C) without a display; returns (process, URL) once it printed the
@@ -116,7 +124,8 @@ def start_cli(args: Sequence[str], timeout: float = 60.0) -> tuple[subprocess.Po
     """
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "BROWSER")}
     proc = subprocess.Popen([sys.executable, "-m", "needle_ompl.cli", *args], stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env,
+                            preexec_fn=_as_foreground_job)
     assert proc.stdout is not None
     deadline = time.monotonic() + timeout
     out = b""
