@@ -4,12 +4,13 @@ A study is a list of jobs (scene index, objective); both objectives of a scene u
 (``seed + index``), so their first solutions coincide (the paper's protocol) and only the
 threshold-lowering phase differs. Study kinds:
 
-- ``spheres``: scene i is :func:`random_spheres_scene` (``seed + i``);
+- ``spheres``: scene i is :func:`random_spheres_scene` (``seed + i``, with the study's
+  ``protocol`` choices);
 - ``scene``: one scene file planned ``runs`` times with seeds ``seed + i`` (the lung study).
 
 Files in the study folder:
 
-- ``study.json``: the study's definition (kind, envs, time, seed, planner, scene); ``--resume``
+- ``study.json``: the study's definition (kind, envs, time, seed, planner, scene, protocol); ``--resume``
   refuses a folder made by a different definition;
 - ``results.jsonl``: one JSON record per finished (scene, objective) run, appended by the parent
   process only, each line written whole and fsync'ed, so an interrupted study (Ctrl-C, kill)
@@ -56,6 +57,8 @@ class Study:
     planner: str = "rgrrt"
     epsilon: float = 1e-4
     scene: str | None = None
+    protocol: dict[str, Any] | None = None
+    """Sphere-protocol choices that differ from the default (``spheres`` studies); None: default."""
 
     def jobs(self) -> list[tuple[int, str]]:
         return [(i, obj) for i in range(self.envs) for obj in OBJECTIVES]
@@ -82,9 +85,9 @@ def check_study(study: Study) -> None:
 
 def _scene_for(study: Study, index: int):
     if study.kind == "spheres":
-        from .scenes.random_spheres import random_spheres_scene
+        from .scenes.random_spheres import SphereProtocol, random_spheres_scene
 
-        return random_spheres_scene(study.seed + index)
+        return random_spheres_scene(study.seed + index, protocol=SphereProtocol.from_dict(study.protocol))
     return _scene_file(study.scene)
 
 

@@ -110,7 +110,8 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     tree = getattr(inner, "tree", None)
     edges = None
     if keep_tree and tree is not None and tree.n > 1:
-        edges = np.stack([tree.pos[tree.parent[1:tree.n]], tree.pos[1:tree.n]], axis=1)
+        child = np.flatnonzero(tree.parent[:tree.n] >= 0)
+        edges = np.stack([tree.pos[tree.parent[child]], tree.pos[child]], axis=1)
     return PlanResult(scene, objective, planner, seed, time_budget, epsilon, driver.best_path,
                       list(driver.trace), stats, stop["interrupted"], edges)
 
@@ -158,7 +159,7 @@ def plan_to_dict(result: PlanResult) -> dict[str, Any]:
         "force_model": s.force_model.to_dict(),
         "scene": {"source": s.source, "name": s.name,
                   "insertion": s.insertion.tolist(), "target": s.target.tolist(),
-                  "target_direction": s.target_direction.tolist()},
+                  "target_direction": None if s.target_direction is None else s.target_direction.tolist()},
         "stats": {k: (float(v) if isinstance(v, (float, np.floating)) else v)
                   for k, v in result.stats.items()},
     })

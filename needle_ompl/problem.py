@@ -1,6 +1,7 @@
 """NeedleProblem: a Scene plus a cost, as an OMPL ``oc.SimpleSetup`` of the backward search.
 
-OMPL's start state is the target pose (no force track started, cost 0, depth 0); OMPL's goal is
+OMPL's start state is the target pose (no force track started, cost 0, depth 0; a spread of
+directions when the scene leaves the arrival direction free); OMPL's goal is
 the insertion site: a state is in the goal region if it lies within the insertion tolerance, or
 if one collision-free backward arc with kappa <= kappa_max (and cost within the threshold)
 reaches the insertion site exactly. Every condition sits in ``distanceGoal``, which is all the
@@ -43,6 +44,17 @@ from .space import (
 from .tissue_field import field_for
 
 OBJECTIVES = ("force", "length")
+FREE_START_DIRECTIONS = 64
+"""OMPL start states for a target that may be reached from any direction."""
+
+
+def sphere_directions(n: int) -> np.ndarray:
+    """n unit vectors spread evenly over the sphere (Fibonacci lattice), (n, 3)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    a = math.pi * (3.0 - math.sqrt(5.0)) * i
+    return np.column_stack([r * np.cos(a), r * np.sin(a), z])
 
 
 @dataclass
@@ -77,7 +89,9 @@ class NeedleProblem:
         self.region = InsertionRegion.of(scene)
         self.radius = scene.needle.tube_radius
         self.threshold = Threshold()
-        self.target_rotation = frame_from_direction(scene.target_direction)
+        self.free_target_direction = scene.target_direction is None
+        self.target_rotation = frame_from_direction(
+            scene.target - scene.insertion if self.free_target_direction else scene.target_direction)
         self.space = make_state_space(scene.bounds_low, scene.bounds_high)
         self.cspace = make_control_space(self.space, scene.needle.kappa_max, scene.needle.max_length)
         self.si = oc.SpaceInformation(self.space, self.cspace)
@@ -88,11 +102,20 @@ class NeedleProblem:
         self.space.registerDefaultProjection(ob.SubspaceProjectionEvaluator(self.space, 0))
         self.si.setup()
         self.ss = oc.SimpleSetup(self.si)
-        start = self.si.allocState()
-        write_state(start, scene.target, self.target_rotation, Tracks())
-        self.ss.setStartState(start)
+        for R in self.start_rotations():
+            start = self.si.allocState()
+            write_state(start, scene.target, R, Tracks())
+            self.ss.addStartState(start)
         self.ss.setGoal(InsertionGoal(self.si, self))
         self.ss.setOptimizationObjective(self.make_objective())
+
+    def start_rotations(self) -> list[np.ndarray]:
+        """Tip frames at the target that OMPL's planners start from: the target pose, or with
+        a free target direction :data:`FREE_START_DIRECTIONS` directions spread over the
+        sphere (RG-RRT instead aims its first edge at each sample)."""
+        if not self.free_target_direction:
+            return [self.target_rotation]
+        return [frame_from_direction(d) for d in sphere_directions(FREE_START_DIRECTIONS)]
 
     def warm(self) -> None:
         """Run every compiled (numba) check a plan uses once, so their code is loaded during

@@ -6,7 +6,8 @@ Scene file (YAML or JSON; ``format: needle-ompl/scene``, version 1, both optiona
     insertion: {position: [x, y, z], tolerance: 0.5,          # tolerance optional (mm)
                 direction: [dx, dy, dz], max_angle: 0.5,       # optional cone (rad)
                 radius: 15.0}                # optional: a patch (disc) of the body surface
-    target:    {position: [x, y, z], direction: [dx, dy, dz]}  # insertion direction at the tip
+    target:    {position: [x, y, z], direction: [dx, dy, dz]}  # the needle's direction on arrival;
+                                                  # omitted: any direction (a free target pose)
     obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]   # or type: segmentation
     tissue:    [{labels: [3], mu: 0.2, f_c: 40.0}, ...]        # optional, needs a segmentation
     force_model: shear-double          # a preset name, a parameter file, or the parameter object
@@ -65,7 +66,8 @@ class Scene:
     needle: Needle
     insertion: np.ndarray
     target: np.ndarray
-    target_direction: np.ndarray
+    target_direction: np.ndarray | None
+    """Unit direction of the needle on arrival, or None when it may arrive from any direction."""
     obstacles: tuple[Obstacle, ...]
     force_model: ForceParams
     bounds_low: np.ndarray
@@ -92,7 +94,8 @@ class Scene:
             "name": self.name,
             "needle": dataclasses.asdict(self.needle),
             "insertion": ins,
-            "target": {"position": self.target.tolist(), "direction": self.target_direction.tolist()},
+            "target": {"position": self.target.tolist()} if self.target_direction is None else
+                      {"position": self.target.tolist(), "direction": self.target_direction.tolist()},
             "obstacles": [o.to_dict() for o in self.obstacles],
             "force_model": self.force_model.to_dict(),
             "bounds": {"low": self.bounds_low.tolist(), "high": self.bounds_high.tolist()},
@@ -140,8 +143,10 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     tgt = mapping(source, "target", require(source, obj, "target"))
     no_unknown_keys(source, tgt, {"position", "direction"}, "target.")
     target = vector(source, "target.position", require(source, tgt, "position", "target."))
-    direction = vector(source, "target.direction", require(source, tgt, "direction", "target."),
-                       nonzero=True)
+    direction = None
+    if tgt.get("direction") is not None:
+        direction = vector(source, "target.direction", tgt["direction"], nonzero=True)
+        direction = direction / np.linalg.norm(direction)
     raw_obs = obj.get("obstacles", [])
     if raw_obs is None:
         raw_obs = []
@@ -160,7 +165,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     else:
         low, high = default_bounds(insertion, target)
     extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
-    scene = Scene(needle, insertion, target, direction / np.linalg.norm(direction), obstacles, model,
+    scene = Scene(needle, insertion, target, direction, obstacles, model,
                   low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source,
                   extra, patch)
     check_feasible(scene)

@@ -34,16 +34,17 @@ def pairs(records: Sequence[dict[str, Any]]) -> dict[int, dict[str, dict[str, An
 
 
 def describe(values: Sequence[float]) -> dict[str, float | int | None]:
-    """count, mean, std (sample), median, q10, q25, q75, q90."""
+    """count, mean, std (sample), median, q10, q25, q75, q90, min, max."""
     v = np.asarray(values, float)
     if v.size == 0:
         return {"count": 0, "mean": None, "std": None, "median": None,
-                **{f"q{round(q * 100)}": None for q in QUANTILES}}
+                **{f"q{round(q * 100)}": None for q in QUANTILES}, "min": None, "max": None}
     out: dict[str, float | int | None] = {
         "count": int(v.size), "mean": float(v.mean()),
         "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "median": float(np.median(v))}
     for q in QUANTILES:
         out[f"q{round(q * 100)}"] = float(np.quantile(v, q))
+    out["min"], out["max"] = float(v.min()), float(v.max())
     return out
 
 
@@ -59,14 +60,15 @@ def best_at(trace: Sequence[dict[str, Any]], t: float) -> dict[str, Any] | None:
 
 
 def ratios_at(by_scene: dict[int, dict[str, dict[str, Any]]], t: float) -> tuple[list[float], list[float]]:
-    """(force ratios, length ratios) over scenes where both planners have a plan by t."""
+    """(force ratios, length ratios) over scenes where both planners have a plan by t and the
+    force planner's has a positive peak force (a straight plan has none: no ratio exists)."""
     fr, lr = [], []
     for runs in by_scene.values():
         if "force" not in runs or "length" not in runs:
             continue
         f = best_at(runs["force"].get("trace") or [], t)
         g = best_at(runs["length"].get("trace") or [], t)
-        if f is None or g is None:
+        if f is None or g is None or not f["max_force"] > 0:
             continue
         fr.append(g["max_force"] / f["max_force"])
         lr.append(f["length"] / g["length"])
@@ -93,6 +95,9 @@ def summarise(records: Sequence[dict[str, Any]], envs: int, budget: float) -> di
         "solved": len(fr),
         "solved_force": solved_force,
         "solved_length": solved_length,
+        "zero_force": sum(1 for r in by_scene.values()
+                          if r.get("force", {}).get("trace") and r.get("length", {}).get("trace")
+                          and not r["force"]["trace"][-1]["max_force"] > 0),
         "force_ratio": describe(fr),
         "length_ratio": describe(lr),
     }

@@ -86,10 +86,11 @@ class BottleneckPlanner(ob.Planner):
     def _inner_pdef(self) -> ob.ProblemDefinition:
         pdef = ob.ProblemDefinition(self.getSpaceInformation())
         outer = self.getProblemDefinition()
-        st = self.getPlannerInputStates().nextStart()
-        if st is None:
+        inputs = self.getPlannerInputStates()
+        while (st := inputs.nextStart()) is not None:
+            pdef.addStartState(st)
+        if pdef.getStartStateCount() == 0:
             raise RuntimeError("the problem has no start state")
-        pdef.addStartState(st)
         pdef.setGoal(outer.getGoal())
         return pdef
 

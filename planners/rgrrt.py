@@ -11,6 +11,10 @@ edge whose cost-to-come would exceed the current threshold c_max is pruned (node
 are never extended). After ``iteration_limit`` iterations without a solution the tree restarts
 from the root with the limit raised by 5 %.
 
+With a free target direction, node 0 stands for the target in any direction: when it is the
+nearest node of a sample, a root aimed along the straight line from the sample is planted and
+the tree grows from it (so the last piece of a plan may arrive from anywhere).
+
 The tree stays in numpy arrays (:mod:`rgrrt_tree`); OMPL states exist only for the solution.
 Successive ``solve`` calls (the bottleneck driver lowering c_max) keep the tree: nodes above
 the new threshold simply stop being candidates.
@@ -27,6 +31,7 @@ from ompl import util as ou
 
 from needle_ompl.collision import CHECK_SPACING
 from needle_ompl.force import UNSTARTED, edge_step
+from needle_ompl.geometry import frame_from_direction
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.space import Tracks
 
@@ -70,7 +75,8 @@ class RGRRT(ob.Planner):
         prob = self.problem
         q = t.pos[0] - t.rot[0][:, 2]
         nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, prob.threshold.value,
-                          prob.scene.needle.kappa_max, prob.scene.needle.max_length)
+                          prob.scene.needle.kappa_max, prob.scene.needle.max_length,
+                          prob.free_target_direction)
         backward_arc(t.pos[0], t.rot[0], 0.0, 0.0, 1e-3)
         prob.world.arc_free(t.pos[0], t.rot[0], 0.0, 0.0, -1e-3, prob.radius, CHECK_SPACING)
 
@@ -112,6 +118,12 @@ class RGRRT(ob.Planner):
         self.tree.add(s.target, self.problem.target_rotation, UNSTARTED, UNSTARTED, 0.0, 0.0, 0.0,
                       -1, 0.0, 0.0, 0.0)
 
+    def _plant_root(self, q: np.ndarray) -> int:
+        """A root at the target whose direction points away from q (free target direction)."""
+        s = self.problem.scene
+        return self.tree.add(s.target, frame_from_direction(s.target - q), UNSTARTED, UNSTARTED, 0.0, 0.0,
+                             0.0, -1, 0.0, 0.0, 0.0)
+
     def _restart(self) -> None:
         limit = self.limit * RESTART_GROWTH
         self.stats["restarts"] += 1
@@ -139,6 +151,7 @@ class RGRRT(ob.Planner):
         length_cost = prob.length_cost
         consts = (kmax, P.F_p_rot, P.F_p_norot, P.mu_rot, P.mu_norot, P.f_c, P.is_single)
         step, bias = self.step, self.goal_bias
+        free_root = prob.free_target_direction
         while True:
             threshold = prob.threshold.value
             for _ in range(256):
@@ -152,9 +165,11 @@ class RGRRT(ob.Planner):
                 q = region.sample(self._rng) if to_goal else self._samples[k]
                 t = self.tree
                 i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, threshold,
-                                                     kmax, max_len)
+                                                     kmax, max_len, free_root)
                 if i < 0:
                     continue
+                if free_root and i == 0:
+                    i = self._plant_root(q)
                 connect = to_goal
                 ell = L if connect else min(L, step)
                 if connect and not self._connection_ok(i, kappa, phi, L):

@@ -2,8 +2,12 @@
 
 Node i holds the tip frame (pos[i], rot[i]) at that point of the path, the force tracks
 (n_rot, n_norot), its cost-to-come ``key`` (bottleneck force or length, the objective's),
-``depth`` (arc length back from the target), ``parent`` and the control (kappa, phi, l) of the
-forward segment from node i to its parent.
+``depth`` (arc length back from the target), ``parent`` (-1 for a root) and the control
+(kappa, phi, l) of the forward segment from node i to its parent.
+
+When the target may be reached from any direction, node 0 stands for that free pose: every
+point is reachable from it along the straight line to the target, and a root with that
+direction is planted (a new node at the target, parent -1) when it is chosen.
 """
 
 from __future__ import annotations
@@ -55,28 +59,39 @@ class Tree:
         return i
 
     def branch(self, i: int) -> list[int]:
-        """Node indices from the root to node i."""
+        """Node indices from its root to node i."""
         out = [i]
-        while out[-1] != 0:
+        while self.parent[out[-1]] >= 0:
             out.append(int(self.parent[out[-1]]))
         return out[::-1]
 
 
 @numba.njit(cache=True)
-def nearest_reachable(q, pos, rot, key, depth, n, key_max, kappa_max, depth_max):
+def nearest_reachable(q, pos, rot, key, depth, n, key_max, kappa_max, depth_max, free_root):
     """The node from which one backward arc with kappa <= kappa_max ends at q, shortest first.
 
     Node i is a candidate if key[i] <= key_max and depth[i] + arc length <= depth_max. In node
     coordinates (x, y, z) of q (z along the insertion direction), a backward arc needs z < 0;
     with r = hypot(x, y) and d^2 = r^2 + z^2 it has kappa = 2 r / d^2 and length
     d^2 atan2(r, -z) / r. Nodes farther (in a straight line) than the best length are skipped.
+    With ``free_root``, node 0 reaches q by the straight line (kappa 0, length |q - pos[0]|).
     Returns (index or -1, kappa, phi, length).
     """
     best = math.inf
     bi = -1
     bk = 0.0
     bphi = 0.0
-    for i in range(n):
+    first = 0
+    if free_root:
+        first = 1
+        dx = q[0] - pos[0, 0]
+        dy = q[1] - pos[0, 1]
+        dz = q[2] - pos[0, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if length > 0.0 and length <= depth_max:
+            best = length
+            bi = 0
+    for i in range(first, n):
         if key[i] > key_max:
             continue
         dx = q[0] - pos[i, 0]

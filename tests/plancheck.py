@@ -55,8 +55,7 @@ def check_plan(plan: dict, scene_dict: dict) -> None:
     insertion = np.array(scene_dict["insertion"]["position"], float)
     tol = scene_dict["insertion"].get("tolerance", 0.5)
     target = np.array(scene_dict["target"]["position"], float)
-    tdir = np.array(scene_dict["target"]["direction"], float)
-    tdir /= np.linalg.norm(tdir)
+    tdir = scene_dict["target"].get("direction")  # absent: the needle may arrive from anywhere
     points = np.array(plan["points"], float)
     assert np.linalg.norm(points[0] - insertion) <= tol + 1e-9
     assert np.linalg.norm(points[-1] - target) <= 1e-6
@@ -65,7 +64,14 @@ def check_plan(plan: dict, scene_dict: dict) -> None:
     dense, tangent = rk4_centreline(plan)
     assert np.linalg.norm(dense[0] - insertion) <= tol + 1e-9
     assert np.linalg.norm(dense[-1] - target) <= 1e-5, np.linalg.norm(dense[-1] - target)
-    assert math.acos(min(1.0, float(np.dot(tangent, tdir)))) <= 1e-5
+    if tdir is not None:
+        tdir = np.array(tdir, float) / np.linalg.norm(tdir)
+        assert math.acos(min(1.0, float(np.dot(tangent, tdir)))) <= 1e-5
+    if "direction" in scene_dict["insertion"]:  # the entry cone, at the integrated curve's start
+        ndir = np.array(scene_dict["insertion"]["direction"], float)
+        first = (dense[1] - dense[0]) / np.linalg.norm(dense[1] - dense[0])
+        angle = math.acos(min(1.0, float(np.dot(first, ndir / np.linalg.norm(ndir)))))
+        assert angle <= scene_dict["insertion"]["max_angle"] + 1e-3
     # the shipped points lie on the integrated curve
     d_to_dense = np.min(np.linalg.norm(points[:, None, :] - dense[None, ::4, :], axis=2), axis=1)
     assert d_to_dense.max() < 0.2

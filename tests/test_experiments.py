@@ -19,6 +19,7 @@ from needle_ompl.experiments import RESULTS, Study, run_study
 from needle_ompl.params import resolve
 from needle_ompl.path import from_dict
 from needle_ompl.study_analysis import best_at, summarise
+from needle_ompl.viz.browser import as_foreground_job
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
@@ -118,7 +119,8 @@ def test_ctrl_c_keeps_finished_runs_and_exits_130(tmp_path):
     out = tmp_path / "study"
     args = [*CLI, "experiment", "spheres", "--envs", "5", "--time", "0.5", "--workers", "1",
             "--out", str(out)]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=as_foreground_job)
     _wait_for_lines(out / RESULTS, 2, proc)
     os.killpg(proc.pid, signal.SIGINT)
     assert proc.wait(timeout=60) == 130
@@ -195,3 +197,13 @@ def test_analysis_over_time_uses_the_plan_each_planner_had_then():
             assert row["force_ratio"]["median"] == pytest.approx(np.median(expect))
     assert s["over_time"][-1]["time"] == pytest.approx(10.0)
     assert math.isfinite(s["length_ratio"]["t_test_mean_eq_1"]["p_value"])
+
+
+def test_a_straight_force_plan_has_no_ratio_and_is_counted_apart():
+    recs = [_rec(0, "force", [(0.1, 0.0, 80.0)]), _rec(0, "length", [(0.1, 0.0, 80.0)]),
+            _rec(1, "force", [(0.2, 2.0, 90.0)]), _rec(1, "length", [(0.3, 6.0, 89.0)])]
+    for r in recs:
+        r["max_force"] = r["trace"][-1]["max_force"]
+    s = summarise(recs, 2, 1.0)
+    assert s["zero_force"] == 1 and s["force_ratio"]["count"] == 1
+    assert s["force_ratio"]["max"] == pytest.approx(3.0) and s["force_ratio"]["min"] == pytest.approx(3.0)

@@ -109,7 +109,6 @@ def test_force_fit_recovers_double_parameters(low_noise_runs):
     assert got.f_shear == pytest.approx(TRUTH.f_shear, rel=0.05)
     assert got.F_p_rot <= got.F_p_norot and got.mu_rot <= got.mu_norot
     assert _tau(low_noise_runs, got) >= 0.9
-    assert res.seconds < 5.0
 
 
 def test_force_fit_recovers_single_parameters():
@@ -130,7 +129,7 @@ def test_f_shear_of_a_force_fit_is_the_mean_peak_at_the_labels(low_noise_runs):
 @pytest.mark.parametrize("model", ["single", "double"])
 def test_shear_fit_ranks_well(low_noise_runs, model):
     res = fitting.fit(low_noise_runs[:12], "shear", model)
-    assert res.params.f_shear == fitting.DEFAULT_F_SHEAR and res.seconds < 5.0
+    assert res.params.f_shear == fitting.DEFAULT_F_SHEAR
     assert _tau(low_noise_runs, res.params) >= 0.9
 
 

@@ -5,16 +5,22 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from needle_ompl.geometry import arc_apply, arc_to_point
 from needle_ompl.planners.rgrrt_tree import Tree, nearest_reachable
 
 
-def brute_force(tree: Tree, q, key_max, kappa_max, depth_max):
-    """Shortest admissible backward arc from any node to q, node by node."""
+def brute_force(tree: Tree, q, key_max, kappa_max, depth_max, free_root=False):
+    """Shortest admissible backward arc from any node to q, node by node; with ``free_root``
+    node 0 (a target with any direction) reaches q along the straight line."""
     best = (-1, 0.0, 0.0, math.inf)
-    for i in range(tree.n):
+    if free_root:
+        d = float(np.linalg.norm(q - tree.pos[0]))
+        if d <= depth_max:
+            best = (0, 0.0, 0.0, d)
+    for i in range(1 if free_root else 0, tree.n):
         if tree.key[i] > key_max:
             continue
         arc = arc_to_point(tree.pos[i], tree.rot[i], q, kappa_max, backward=True)
@@ -23,7 +29,8 @@ def brute_force(tree: Tree, q, key_max, kappa_max, depth_max):
     return best
 
 
-def test_nearest_reachable_matches_brute_force_on_random_trees():
+@pytest.mark.parametrize("free_root", [False, True])
+def test_nearest_reachable_matches_brute_force_on_random_trees(free_root):
     rng = np.random.default_rng(3)
     low, high = np.array([-40.0, -40.0, -5.0]), np.array([40.0, 40.0, 135.0])
     found = 0
@@ -38,12 +45,15 @@ def test_nearest_reachable_matches_brute_force_on_random_trees():
         for _ in range(150):
             q = rng.uniform(low - 10, high + 10)
             key_max = float(rng.uniform(2, 12))
-            a = nearest_reachable(q, tree.pos, tree.rot, tree.key, tree.depth, tree.n, key_max, 0.02, 200.0)
-            b = brute_force(tree, q, key_max, 0.02, 200.0)
+            a = nearest_reachable(q, tree.pos, tree.rot, tree.key, tree.depth, tree.n, key_max, 0.02, 200.0,
+                                  free_root)
+            b = brute_force(tree, q, key_max, 0.02, 200.0, free_root)
             assert a[0] == b[0], (trial, q)
             if a[0] >= 0:
                 found += 1
                 np.testing.assert_allclose(a[1:], b[1:], rtol=1e-9)
+                if free_root and a[0] == 0:
+                    continue  # the straight line: its direction is the one a planted root takes
                 # the arc really ends at q
                 p, _ = arc_apply(tree.pos[a[0]], tree.rot[a[0]], a[1], a[2], -a[3])
                 np.testing.assert_allclose(p, q, atol=1e-8)

@@ -19,6 +19,7 @@ from importlib.resources import files
 from pathlib import Path
 
 from ..errors import InputError
+from .sphere_options import add_protocol_arguments, protocol_from_args
 
 
 def _common(p: argparse.ArgumentParser, count: str) -> None:
@@ -44,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="study", required=True, metavar="STUDY")
     sp = sub.add_parser("spheres", help="the paper's random sphere study")
     _common(sp, "--envs")
+    add_protocol_arguments(sp)
     sc = sub.add_parser("scene", help="one scene file, many seeds")
     sc.add_argument("scene", metavar="SCENE.yaml")
     _common(sc, "--runs")
@@ -62,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers", "", f"must be >= 1, got {args.workers}")
     if args.study == "spheres":
-        study = Study("spheres", args.envs, args.time, args.seed, args.planner, args.epsilon)
+        study = Study("spheres", args.envs, args.time, args.seed, args.planner, args.epsilon,
+                      protocol=protocol_from_args(args).changes())
     else:
         scene = args.scene if args.study == "scene" else (args.scene or default_lung_scene())
         if not Path(scene).is_file():
@@ -89,10 +92,10 @@ def _report(folder: Path, study=None, records=None) -> int:
 
     def scene_of(index: int):
         from .. import scene as scene_mod
-        from ..scenes.random_spheres import random_spheres_scene
+        from ..scenes.random_spheres import SphereProtocol, random_spheres_scene
 
         if study.kind == "spheres":
-            return random_spheres_scene(study.seed + index)
+            return random_spheres_scene(study.seed + index, protocol=SphereProtocol.from_dict(study.protocol))
         return scene_mod.load(study.scene)
 
     figures = study_figures(summary, records, scene_of, folder)

@@ -10,6 +10,7 @@ from typing import Any
 
 from .. import scene as scene_mod
 from ..errors import InputError
+from .sphere_options import add_protocol_arguments, protocol_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,6 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rs.add_argument("--seed", type=int, required=True)
     rs.add_argument("--force-model", default="shear-double", help="preset name")
     rs.add_argument("--out", required=True, metavar="SCENE.yaml")
+    add_protocol_arguments(rs)
     rs.set_defaults(make=_random_spheres)
     fs = sub.add_parser("from-segmentation", help="a scene from a label-map image (NIfTI, NRRD or a DICOM "
                         "series); coordinates in the image's world frame (RAS mm)")
@@ -51,7 +53,7 @@ def _random_spheres(args: argparse.Namespace) -> scene_mod.Scene:
         raise InputError("--seed", "", f"must be >= 0, got {args.seed}")
     if args.force_model not in PRESETS:
         raise InputError("--force-model", "", f"unknown preset {args.force_model!r}")
-    return random_spheres_scene(args.seed, force_model=args.force_model)
+    return random_spheres_scene(args.seed, force_model=args.force_model, protocol=protocol_from_args(args))
 
 
 def _numbers(flag: str, text: str, size: int | None = None) -> list[float]:

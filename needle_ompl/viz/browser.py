@@ -110,7 +110,7 @@ def screenshot(page: Any, path: str | Path | None = None) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
 
-def _as_foreground_job() -> None:
+def as_foreground_job() -> None:
     """In the child before exec: SIGINT as a terminal's foreground job has it. A caller that
     was itself started in the background (``cmd &`` in a script, nohup) ignores SIGINT, and an
     ignored signal stays ignored across exec, so Ctrl-C would never reach the command."""
@@ -125,7 +125,7 @@ def start_cli(args: Sequence[str], timeout: float = 60.0) -> tuple[subprocess.Po
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "BROWSER")}
     proc = subprocess.Popen([sys.executable, "-m", "needle_ompl.cli", *args], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env,
-                            preexec_fn=_as_foreground_job)
+                            preexec_fn=as_foreground_job)
     assert proc.stdout is not None
     deadline = time.monotonic() + timeout
     out = b""

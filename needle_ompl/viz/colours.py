@@ -89,11 +89,11 @@ class Frame:
 
 @dataclass(frozen=True)
 class Markers:
-    """Insertion site and target pose (mm) when no scene is at hand."""
+    """Insertion site and target pose (mm); ``target_direction`` None: any arrival direction."""
 
     insertion: np.ndarray
     target: np.ndarray
-    target_direction: np.ndarray
+    target_direction: np.ndarray | None
     insertion_direction: np.ndarray | None = None
     insertion_tolerance: float = 0.5
     tube_radius: float = 1.5
@@ -111,9 +111,10 @@ class Markers:
         pts = np.asarray(plan.get("points") or [[0, 0, 0], [0, 0, 1]], float)
         tip_dir = pts[-1] - pts[-2] if len(pts) > 1 else np.array([0.0, 0.0, 1.0])
         radius = float(needle.get("diameter", 1.0)) / 2 + float(needle.get("clearance", 1.0))
+        direction = sc.get("target_direction", tip_dir)
         return cls(np.asarray(sc.get("insertion", pts[0]), float),
                    np.asarray(sc.get("target", pts[-1]), float),
-                   np.asarray(sc.get("target_direction", tip_dir), float), tube_radius=radius)
+                   None if direction is None else np.asarray(direction, float), tube_radius=radius)
 
 
 def read_plan(path: str | Path) -> dict[str, Any]:

@@ -143,9 +143,10 @@ def projections_figure(views: Sequence[PlanView], scene: Scene | None = None,
             ax.plot(markers.insertion[i], markers.insertion[j], "o", color="#1a9850", ms=7, label="insertion")
             ax.plot(markers.target[i], markers.target[j], "*", color="#d73027", ms=12, label="target")
             d = markers.target_direction
-            ax.annotate("", xy=(markers.target[i] + 8 * d[i], markers.target[j] + 8 * d[j]),
-                        xytext=(markers.target[i], markers.target[j]),
-                        arrowprops={"arrowstyle": "->", "color": "#d73027"})
+            if d is not None:
+                ax.annotate("", xy=(markers.target[i] + 8 * d[i], markers.target[j] + 8 * d[j]),
+                            xytext=(markers.target[i], markers.target[j]),
+                            arrowprops={"arrowstyle": "->", "color": "#d73027"})
         ax.set_aspect("equal", adjustable="datalim")
         ax.autoscale_view()
         ax.set_xlabel(f"{names[i]} (mm)")

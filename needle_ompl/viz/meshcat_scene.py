@@ -7,7 +7,7 @@ recorder of :mod:`needle_ompl.viz.static`), so the live viewer and the static HT
 same scene. Object paths (the viewer's scene tree, under ``/meshcat`` unless noted)::
 
     obstacles/NNN_<type>        one per obstacle (drawer registered per type)
-    markers/insertion, markers/target, markers/target_direction[, markers/insertion_direction]
+    markers/insertion, markers/target[, markers/target_direction][, markers/insertion_direction]
     bounds                      workspace box (line segments)
     plans/<key>/f_perp          tube coloured by f_perp(s) of the final shape (shown first
     plans/<key>/n               unless ``quantity="n"``), tube coloured by n(s)
@@ -214,8 +214,10 @@ def _tube(vis: Any, points_mm: np.ndarray, colours: np.ndarray, radius: float, s
 def _content_box(views: Sequence[PlanView], scene: Scene | None,
                  markers: Markers) -> tuple[np.ndarray, np.ndarray]:
     span = float(np.linalg.norm(markers.target - markers.insertion))
-    tip = markers.target + 0.12 * span * markers.target_direction / np.linalg.norm(markers.target_direction)
-    pts = [v.points for v in views] + [markers.insertion[None], markers.target[None], tip[None]]
+    pts = [v.points for v in views] + [markers.insertion[None], markers.target[None]]
+    if markers.target_direction is not None:
+        d = markers.target_direction
+        pts.append((markers.target + 0.12 * span * d / np.linalg.norm(d))[None])
     for ob in scene.obstacles if scene is not None else ():
         shape = obstacle_shape(ob)
         if shape is not None:  # framed within the planning workspace (anatomy can be far larger)
@@ -303,8 +305,9 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
     node("markers/target").set_object(g.Sphere(mark * 1.3 * MM), g.MeshLambertMaterial(color=0xd73027))
     vis["markers/target"].set_transform(tf.translation_matrix(markers.target * MM))
     span = float(np.linalg.norm(markers.target - markers.insertion))
-    _arrow(node("markers/target_direction"), markers.target, markers.target_direction, 0.12 * span,
-           0.35 * mark, 0xd73027)
+    if markers.target_direction is not None:
+        _arrow(node("markers/target_direction"), markers.target, markers.target_direction, 0.12 * span,
+               0.35 * mark, 0xd73027)
     if markers.insertion_direction is not None:
         _arrow(node("markers/insertion_direction"), markers.insertion, markers.insertion_direction,
                0.12 * span, 0.35 * mark, 0x1a9850)
