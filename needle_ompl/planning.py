@@ -88,7 +88,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     inner = factory(problem.si, problem, seed=seed, **(planner_options or {}))
     driver = BottleneckPlanner(problem.si, problem, inner, epsilon, on_solution)
     problem.ss.setPlanner(driver)
-    problem.ss.setup()  # builds the collision world and loads every compiled check
+    problem.ss.setup()  # the planners' setup loads every compiled check (NeedleProblem.warm)
     setup_time = time.perf_counter() - t_setup
     stop = {"interrupted": False}
 

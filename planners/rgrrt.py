@@ -67,7 +67,8 @@ class RGRRT(ob.Planner):
 
     def setup(self) -> None:
         """Plant the root and run the search kernels once on it (nearest reachable node,
-        backward arc, the swept-tube check), so they are loaded before the first solve."""
+        backward arc; the world's checks are loaded by the driver's NeedleProblem.warm), so
+        they are loaded before the first solve."""
         super().setup()
         if self.tree.n == 0:
             self._add_root()
@@ -78,7 +79,6 @@ class RGRRT(ob.Planner):
                           prob.scene.needle.kappa_max, prob.scene.needle.max_length,
                           prob.free_target_direction)
         backward_arc(t.pos[0], t.rot[0], 0.0, 0.0, 1e-3)
-        prob.world.arc_free(t.pos[0], t.rot[0], 0.0, 0.0, -1e-3, prob.radius, CHECK_SPACING)
 
     def clear(self) -> None:
         super().clear()

@@ -13,7 +13,7 @@ planner's peak force / force planner's) with its tail next to the paper's 2.6 +-
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import shutil
 import subprocess
 import sys
@@ -48,17 +48,11 @@ def run_variant(name: str, envs: int, budget: float, workers: int, out: Path) ->
 
 
 def ratios(folder: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(force ratios, length ratios) over scenes solved by both planners, at the end."""
-    by: dict[int, dict[str, dict]] = {}
-    for line in (folder / "results.jsonl").read_text().splitlines():
-        rec = json.loads(line)
-        by.setdefault(rec["scene"], {})[rec["objective"]] = rec
-    fr, lr = [], []
-    for runs in by.values():
-        f, g = runs.get("force"), runs.get("length")
-        if f and g and f["solved"] and g["solved"] and f["max_force"] > 0:
-            fr.append(g["max_force"] / f["max_force"])
-            lr.append(f["length"] / g["length"])
+    """(force ratios, length ratios) at the end, as the study summary computes them."""
+    from needle_ompl.experiments import ResultsFile
+    from needle_ompl.study_analysis import pairs, ratios_at
+
+    fr, lr = ratios_at(pairs(ResultsFile(folder).read()), math.inf)
     return np.array(fr), np.array(lr)
 
 
