@@ -10,6 +10,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                    "write SYNTHETIC gel-phantom insertion runs generated from known parameters (for fit)"),
     "experiment": ("experiment_cmd",
                    "force planner vs length planner over many scenes (parallel, resumable), and its report"),
+    "export": ("export_cmd", "send a plan to 3D Slicer: markups curve with f_perp, needle surface model"),
     "fit": ("fit_cmd",
             "fit the force model to insertion runs by insertion force or by labelled shearing depth"),
     "force": ("force_cmd", "evaluate the shaft-to-tissue forces along a path or plan file"),
