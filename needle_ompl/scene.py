@@ -9,7 +9,7 @@ Scene file (YAML or JSON; ``format: needle-ompl/scene``, version 1, both optiona
     target:    {position: [x, y, z], direction: [dx, dy, dz]}  # the needle's direction on arrival;
                                                   # omitted: any direction (a free target pose)
     obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]   # or type: segmentation
-    tissue:    [{labels: [3], mu: 0.2, f_c: 40.0}, ...]        # optional, needs a segmentation
+    tissue:    [{labels: [lung], mu: 0.2, f_c: 40.0}, ...]     # optional, needs a segmentation
     force_model: shear-double          # a preset name, a parameter file, or the parameter object
     bounds:    {low: [x, y, z], high: [x, y, z]}                # optional
 
@@ -35,13 +35,17 @@ import numpy as np
 import yaml
 
 from . import params as params_mod
+from .anatomy.crop import Reach
+from .anatomy.tissue import check_tissue  # importing it also registers ``type: segmentation``
+from .collision import SAFETY_MARGIN
 from .errors import InputError
 from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
-from .scenes.segmentation import check_tissue  # importing it also registers ``type: segmentation``
 from .validate import mapping, no_unknown_keys, number, read_text, require, vector
 
 SCENE_FORMAT = "needle-ompl/scene"
+REACH_SLACK = 1.0
+"""mm added to the tube radius around the box a plan can occupy (:class:`Reach`)."""
 
 
 @dataclass(frozen=True)
@@ -164,6 +168,10 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
             raise InputError(source, "bounds", "high must exceed low on every axis")
     else:
         low, high = default_bounds(insertion, target)
+    reach = Reach(target, insertion, max(patch, tol), needle.max_length, low, high,
+                  needle.tube_radius + SAFETY_MARGIN + REACH_SLACK)
+    for ob in obstacles:
+        ob.bind_reach(reach)
     extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
     scene = Scene(needle, insertion, target, direction, obstacles, model,
                   low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source,

@@ -94,7 +94,7 @@ def field_for(scene: Any) -> TissueField | None:
     entries = scene.extra.get("tissue") if isinstance(scene.extra, dict) else None
     if not entries:
         return None
-    from .scenes.segmentation import tissue_lookup
+    from .anatomy.tissue import tissue_lookup
 
     lookup = tissue_lookup(scene.obstacles, entries)
     return None if lookup is None else TissueField(lookup, entries, scene.force_model)

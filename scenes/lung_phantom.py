@@ -1,6 +1,6 @@
 """A seeded, anatomically scaled right-hemithorax phantom as a label map plus a scene file.
 
-World frame RAS mm (as :mod:`needle_ompl.scenes.segmentation`). The chest is an elliptic
+World frame RAS mm (as :mod:`needle_ompl.anatomy.label_map`). The chest is an elliptic
 cylinder (half-axes 160 mm left-right, 110 mm antero-posterior); the label map covers its right
 half. Labels (:data:`LABELS`):
 
@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from needle_ompl.distance_field import DistanceFieldWorld
+from needle_ompl.anatomy.distance_field import DistanceFieldWorld
+from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.geometry import arc_apply, axis_angle, frame_from_direction
-from needle_ompl.scenes.segmentation import write_nifti
 
 LABELS = {"body_wall": 1, "rib": 2, "lung": 3, "airway": 4, "artery": 5, "vein": 6, "tumour": 7,
           "mediastinum": 8}

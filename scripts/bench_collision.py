@@ -24,11 +24,12 @@ import numpy as np
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.anatomy.distance_field import DistanceFieldWorld
+from needle_ompl.anatomy.label_map import write_nifti
+from needle_ompl.anatomy.mesh_world import MeshWorld
+from needle_ompl.anatomy.obstacle import REPRESENTATIONS, SegmentationObstacle
 from needle_ompl.collision import CollisionWorld, SphereWorld, world_for
-from needle_ompl.distance_field import DistanceFieldWorld
 from needle_ompl.geometry import frame_from_direction
-from needle_ompl.mesh_world import MeshWorld
-from needle_ompl.scenes import segmentation as seg
 from needle_ompl.scenes.random_spheres import WORKSPACE_HIGH, WORKSPACE_LOW, random_spheres_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,15 +49,15 @@ def sphere_label_map(tmp: Path) -> tuple[Path, SphereWorld]:
     pts = idx @ A[:3, :3].T + A[:3, 3]
     lab = np.where(exact.clearance(pts) <= 0.0, 1, 0).reshape(shape)
     path = tmp / "spheres.nii.gz"
-    seg.write_nifti(path, lab, A)
+    write_nifti(path, lab, A)
     return path, exact
 
 
 def worlds_of(path: Path, labels: list[int]) -> dict[str, CollisionWorld]:
     out: dict[str, CollisionWorld] = {}
-    for rep in seg.REPRESENTATIONS:
+    for rep in REPRESENTATIONS:
         t = time.perf_counter()
-        out[rep] = seg.build_world(seg.SegmentationObstacle(path.name, path, labels, rep))
+        out[rep] = SegmentationObstacle(path.name, path, labels, rep, cache_dir=path.parent).world()
         print(f"  built {rep} in {time.perf_counter() - t:.2f} s", flush=True)
     return out
 

@@ -10,9 +10,10 @@ import yaml
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.anatomy import label_map as seg
+from needle_ompl.anatomy.tissue import tissue_lookup
 from needle_ompl.collision import world_for
 from needle_ompl.scenes import lung_phantom as lp
-from needle_ompl.scenes import segmentation as seg
 
 SHIPPED = Path(__file__).resolve().parents[1] / "scenes" / "lung_phantom"
 SHIPPED_SEED = 1
@@ -41,7 +42,7 @@ def test_shipped_phantom_plans_around_vessels():
     assert result.solved
     pts = result.path.sample(0.5).points
     assert world.clearance(pts).min() > scene.needle.tube_radius
-    lookup = seg.tissue_lookup(scene.obstacles, scene.extra["tissue"])
+    lookup = tissue_lookup(scene.obstacles, scene.extra["tissue"])
     crossed = set(lookup.tissue_at(pts).tolist())
     assert {0, 1, 2} <= crossed  # body wall, lung, tumour
     labels = seg.read_label_map(SHIPPED / lp.IMAGE_NAME).labels_at(pts)

@@ -14,12 +14,15 @@ import yaml
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.anatomy import label_map as seg
+from needle_ompl.anatomy.distance_field import DistanceFieldWorld
+from needle_ompl.anatomy.mesh_world import MeshWorld
+from needle_ompl.anatomy.obstacle import SegmentationObstacle
+from needle_ompl.anatomy.surface import surface_mesh
+from needle_ompl.anatomy.tissue import tissue_lookup
 from needle_ompl.collision import SphereWorld, world_for
-from needle_ompl.distance_field import DistanceFieldWorld
 from needle_ompl.errors import InputError
 from needle_ompl.geometry import arc_points, frame_from_direction
-from needle_ompl.mesh_world import MeshWorld
-from needle_ompl.scenes import segmentation as seg
 
 SPACING = np.array([1.0, 0.8, 1.5])
 SHAPE = (70, 150, 50)
@@ -60,7 +63,7 @@ def images(tmp_path_factory) -> dict[str, Path]:
     seg.write_nifti(out["nii"], lab, A)
     seg.write_nrrd(out["lps"], lab, A)
     seg.write_nrrd(out["ras"], lab, A, "right-anterior-superior")
-    from needle_ompl.scenes.dicom_series import write_dicom_series
+    from needle_ompl.anatomy.dicom_series import write_dicom_series
 
     write_dicom_series(d / "spheres_dicom", lab, A)
     out["dicom"] = d / "spheres_dicom"
@@ -102,7 +105,7 @@ def test_distance_field_and_mesh_agree_with_analytic_spheres(images, kind):
     d_df = df.clearance(pts)
     assert np.abs(d_df - ana)[near].max() <= SPACING.max()
     assert (d_df - ana)[near & (ana > 0)].max() <= HALF_VOXEL  # never much optimistic outside
-    verts, faces = seg.surface_mesh(mask, lm.affine)
+    verts, faces = surface_mesh(mask, lm.affine)
     dev = np.abs(np.linalg.norm(verts[:, None] - CENTRES[None], axis=2) - RADII).min(axis=1)
     assert dev.max() <= np.linalg.norm(SPACING) / 2
     import trimesh
@@ -113,7 +116,7 @@ def test_distance_field_and_mesh_agree_with_analytic_spheres(images, kind):
     tri_centres = mesh.triangles_center
     owner = np.argmin(np.linalg.norm(tri_centres[:, None] - CENTRES[None], axis=2), axis=1)
     assert np.mean(np.sum(mesh.face_normals * (tri_centres - CENTRES[owner]), axis=1) > 0) > 0.99
-    ob = seg.SegmentationObstacle("x", images[kind], [1, 2, 3])
+    ob = SegmentationObstacle("x", images[kind], [1, 2, 3])
     mw = MeshWorld(verts, faces, ob.contains)
     few = pts[:400]
     d_mesh = mw.clearance(few)
@@ -123,8 +126,8 @@ def test_distance_field_and_mesh_agree_with_analytic_spheres(images, kind):
 def test_arc_checks_agree_with_analytic_spheres(images):
     lm = seg.read_label_map(images["nii"])
     mask = np.isin(lm.data, [1, 2, 3])
-    verts, faces = seg.surface_mesh(mask, lm.affine)
-    ob = seg.SegmentationObstacle("x", images["nii"], [1, 2, 3])
+    verts, faces = surface_mesh(mask, lm.affine)
+    ob = SegmentationObstacle("x", images["nii"], [1, 2, 3])
     worlds = {"df": DistanceFieldWorld.from_mask(mask, lm.affine),
               "mesh": MeshWorld(verts, faces, ob.contains)}
     exact = SphereWorld(CENTRES, RADII)
@@ -180,7 +183,7 @@ def test_scene_round_trip_and_tissue_lookup(images, tmp_path):
     scene_mod.save(out, scene)
     again = scene_mod.load(out)
     assert again.to_dict() == scene.to_dict()
-    lookup = seg.tissue_lookup(again.obstacles, again.extra["tissue"])
+    lookup = tissue_lookup(again.obstacles, again.extra["tissue"])
     probe = np.vstack([CENTRES, INSERTION, [[500.0, 0.0, 0.0]]])
     assert lookup.tissue_at(probe).tolist() == [-1, -1, -1, 0, -1]
 
@@ -230,7 +233,7 @@ def test_bad_inputs_name_the_file_and_field(images, tmp_path):
     missing = {**base, "obstacles": [{**base["obstacles"][0], "image": "nope.nii.gz"}]}
     assert "nope.nii.gz" in load(missing, "obstacles[0].image")
     absent = {**base, "obstacles": [{**base["obstacles"][0], "labels": [1, 9]}]}
-    assert "[9]" in load(absent, "obstacles[0].labels")
+    assert "9" in load(absent, "obstacles[0].labels")
     rep = {**base, "obstacles": [{**base["obstacles"][0], "representation": "octree"}]}
     load(rep, "obstacles[0].representation")
     load({**base, "tissue": [{"labels": [8], "mu": 0.2, "f_c": 1.0}]}, "tissue[0].labels")
@@ -263,7 +266,7 @@ def test_bad_inputs_name_the_file_and_field(images, tmp_path):
         assert err.value.source == str(path.resolve()) and err.value.field == field
     with pytest.raises(InputError, match="DICOM"):
         seg.read_label_map(tmp_path)
-    from needle_ompl.scenes.dicom_series import write_dicom_series
+    from needle_ompl.anatomy.dicom_series import write_dicom_series
 
     files = write_dicom_series(tmp_path / "gap", np.asarray(lab, np.uint8)[:, :, :6], np.eye(4))
     files[3].unlink()  # a missing slice leaves a gap

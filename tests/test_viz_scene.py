@@ -155,7 +155,7 @@ class MeshWorldObstacle:
     def world(self):
         import trimesh
 
-        from needle_ompl.mesh_world import MeshWorld
+        from needle_ompl.anatomy.mesh_world import MeshWorld
 
         ball = trimesh.creation.icosphere(subdivisions=1, radius=4.0)
         return MeshWorld(np.asarray(ball.vertices), np.asarray(ball.faces), ball.contains)

@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .. import scene as scene_mod
 from ..errors import InputError
 from .sphere_options import add_protocol_arguments, protocol_from_args
@@ -21,21 +23,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     rs.add_argument("--out", required=True, metavar="SCENE.yaml")
     add_protocol_arguments(rs)
     rs.set_defaults(make=_random_spheres)
-    fs = sub.add_parser("from-segmentation", help="a scene from a label-map image (NIfTI, NRRD or a DICOM "
-                        "series); coordinates in the image's world frame (RAS mm)")
-    fs.add_argument("image", help="label map (.nii, .nii.gz, .nrrd, .nhdr) or a DICOM series folder")
-    fs.add_argument("--obstacle-labels", required=True, metavar="L,L,...")
-    fs.add_argument("--tissue-labels", metavar="L:MU:F_C,...",
-                    help="tissue per label (mu, f_c); labels may be joined with + (3+4:0.2:40)")
+    fs = sub.add_parser("from-segmentation", help="a scene from a segmentation: a label map (NIfTI, NRRD, "
+                        "DICOM series), a 3D Slicer .seg.nrrd or a folder of NIfTI masks; RAS mm")
+    fs.add_argument("image", metavar="SEG", help="label map (.nii, .nii.gz, .nrrd, .nhdr), Slicer "
+                    "segmentation (.seg.nrrd), a folder of per-structure NIfTI masks or a DICOM folder")
+    fs.add_argument("--obstacle-labels", required=True, metavar="NAME_OR_LABEL,...",
+                    help="obstacle structures by name or label value (aorta,pulmonary_vein,7)")
+    fs.add_argument("--tissue-labels", metavar="NAME:MU:F_C,...",
+                    help="tissue per structure (mu, f_c); structures may be joined with + (lung+3:0.2:40)")
+    fs.add_argument("--label-names", metavar="FILE",
+                    help="names of a label map's labels: JSON {\"1\": \"artery\"}, a Slicer colour table "
+                    "or an ITK-SNAP label description")
     fs.add_argument("--insertion", required=True, metavar="X,Y,Z")
     fs.add_argument("--insertion-normal", metavar="DX,DY,DZ",
                     help="inward body-surface normal at the insertion site (with --max-angle)")
     fs.add_argument("--max-angle", type=float, metavar="RAD", help="largest angle to the normal")
     fs.add_argument("--patch-radius", type=float, default=0.0, metavar="MM",
                     help="enter anywhere on a disc of this radius around --insertion (a body-surface patch)")
-    fs.add_argument("--target", required=True, metavar="X,Y,Z")
-    fs.add_argument("--target-direction", required=True, metavar="DX,DY,DZ")
+    where = fs.add_mutually_exclusive_group(required=True)
+    where.add_argument("--target", metavar="X,Y,Z")
+    where.add_argument("--target-structure", metavar="NAME",
+                       help="the target is the point deepest inside this structure")
+    fs.add_argument("--target-direction", metavar="DX,DY,DZ",
+                    help="needle direction on arrival (default: from the insertion site toward the target)")
     fs.add_argument("--needle-from", metavar="SCENE.yaml", help="take needle and force model from this scene")
+    fs.add_argument("--max-length", type=float, metavar="MM", help="longest insertion (default: needle's)")
     fs.add_argument("--representation", default="distance_field", choices=("distance_field", "mesh"))
     fs.add_argument("--out", required=True, metavar="SCENE.yaml")
     fs.set_defaults(make=_from_segmentation)
@@ -66,40 +78,63 @@ def _numbers(flag: str, text: str, size: int | None = None) -> list[float]:
     return values
 
 
-def _labels(flag: str, text: str, sep: str = ",") -> list[int]:
-    try:
-        return [int(v) for v in text.split(sep)]
-    except ValueError:
-        raise InputError(flag, "", f"expected integer labels, got {text!r}") from None
+def _names(flag: str, text: str, sep: str = ",") -> list[str | int]:
+    """Structure names or label values (a bare integer is a label value)."""
+    out: list[str | int] = []
+    for item in text.split(sep):
+        item = item.strip()
+        if not item:
+            raise InputError(flag, "", f"empty structure name in {text!r}")
+        out.append(int(item) if item.isdigit() else item)
+    return out
 
 
 def _tissue(text: str) -> list[dict[str, Any]]:
     out = []
     for item in text.split(","):
-        parts = item.split(":")
+        parts = item.rsplit(":", 2)
         if len(parts) != 3:
-            raise InputError("--tissue-labels", "", f"expected LABEL:MU:F_C, got {item!r}")
+            raise InputError("--tissue-labels", "", f"expected NAME:MU:F_C, got {item!r}")
         mu, f_c = _numbers("--tissue-labels", f"{parts[1]},{parts[2]}", 2)
-        out.append({"labels": _labels("--tissue-labels", parts[0], "+"), "mu": mu, "f_c": f_c})
+        out.append({"labels": _names("--tissue-labels", parts[0], "+"), "mu": mu, "f_c": f_c})
     return out
 
 
 def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
-    from ..scenes.segmentation import read_label_map
+    from ..anatomy.catalogue import open_segmentation
+    from ..anatomy.deepest import deepest_point
+    from ..anatomy.field_cache import FieldCache
 
     out = Path(args.out)
     image = Path(args.image)
-    low, high = read_label_map(image).bounds()
-    insertion = _numbers("--insertion", args.insertion, 3)
-    target = _numbers("--target", args.target, 3)
+    names = Path(args.label_names) if args.label_names else None
+    if names is not None and not names.is_file():
+        raise InputError("--label-names", "", f"no such file {names}")
+    seg = open_segmentation(image, names, FieldCache(out.parent))
+    obstacles = _names("--obstacle-labels", args.obstacle_labels)
+    seg.find(obstacles, "--obstacle-labels", "")
+    insertion = np.array(_numbers("--insertion", args.insertion, 3))
+    if args.target_structure is not None:
+        (structure,) = seg.find([args.target_structure], "--target-structure", "")
+        target, _ = deepest_point(seg, structure, "--target-structure")
+    else:
+        target = np.array(_numbers("--target", args.target, 3))
+    if args.target_direction is not None:
+        direction = _numbers("--target-direction", args.target_direction, 3)
+    else:
+        direction = (target - insertion).tolist()
+    low, high = seg.bounds()
+    entry: dict[str, Any] = {"type": "segmentation",
+                             "image": os.path.relpath(image.resolve(), out.parent.resolve()),
+                             "labels": obstacles}
+    if names is not None:
+        entry["label_names"] = os.path.relpath(names.resolve(), out.parent.resolve())
+    entry["representation"] = args.representation
     obj: dict[str, Any] = {
         "format": scene_mod.SCENE_FORMAT, "version": 1, "name": out.stem,
-        "insertion": {"position": insertion, "tolerance": 0.5},
-        "target": {"position": target, "direction": _numbers("--target-direction", args.target_direction, 3)},
-        "obstacles": [{"type": "segmentation",
-                       "image": os.path.relpath(image.resolve(), out.parent.resolve()),
-                       "labels": _labels("--obstacle-labels", args.obstacle_labels),
-                       "representation": args.representation}],
+        "insertion": {"position": insertion.tolist(), "tolerance": 0.5},
+        "target": {"position": target.tolist(), "direction": direction},
+        "obstacles": [entry],
         "bounds": {"low": [min(v) - 5.0 for v in zip(low, insertion, target, strict=True)],
                    "high": [max(v) + 5.0 for v in zip(high, insertion, target, strict=True)]},
     }
@@ -117,6 +152,10 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
         donor = scene_mod.load(args.needle_from)
         obj["needle"] = dataclasses.asdict(donor.needle)
         obj["force_model"] = donor.force_model.to_dict()
+    if args.max_length is not None:
+        if not args.max_length > 0:
+            raise InputError("--max-length", "", f"must be > 0, got {args.max_length}")
+        obj["needle"] = {**obj.get("needle", {}), "max_length": args.max_length}
     return scene_mod.from_dict(obj, str(out), out.parent)
 
 

@@ -19,9 +19,21 @@ from pathlib import Path
 
 import numpy as np
 
-from needle_ompl.errors import InputError
+from ..errors import InputError
 
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def is_dicom_folder(folder: str | Path) -> bool:
+    """Whether ``folder`` holds DICOM files (the "DICM" mark at byte 128 of a Part-10 file),
+    told by content, not by name."""
+    for f in Path(folder).iterdir():
+        if f.is_file():
+            with open(f, "rb") as fh:
+                fh.seek(128)
+                if fh.read(4) == b"DICM":
+                    return True
+    return False
 
 
 def read_dicom_series(folder: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,1 @@
+"""Real anatomy: segmentations by name, their cropped and cached collision fields, tissue."""

@@ -1,0 +1,196 @@
+"""Label maps (NIfTI, NRRD, DICOM series) on disk, in the project's image world frame.
+
+**World frame.** Every image is converted once, at load time, to the project's image world
+frame: **RAS+ millimetres** (+x toward the patient's left, +y anterior, +z superior), the
+NIfTI convention. A :class:`LabelMap` holds the label array in
+index order (i, j, k) and the 4x4 affine taking the index of a voxel *centre* to RAS mm:
+
+- NIfTI (``.nii``, ``.nii.gz``, nibabel): the header's best affine (sform if its code > 0,
+  else qform), already RAS; a file with neither code set has no world frame and is rejected.
+- NRRD (``.nrrd``, ``.nhdr``, pynrrd): ``space directions`` (one row per axis),
+  ``space origin`` and ``space``; ``left-posterior-superior`` (LPS, DICOM/ITK), ``left-anterior-
+  superior`` and ``right-anterior-superior`` are supported and mapped to RAS by
+  RAS = diag(-1, -1, 1) LPS (diag(-1, 1, 1) for LAS).
+- DICOM series (a folder of slices, pydicom): ImagePositionPatient, ImageOrientationPatient
+  and PixelSpacing, LPS mapped to RAS the same way (:mod:`.dicom_series`).
+
+The same anatomy written as NIfTI and as NRRD therefore imports to the same world positions.
+
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+_NRRD_TO_RAS = {
+    "left-posterior-superior": (-1.0, -1.0, 1.0), "lps": (-1.0, -1.0, 1.0),
+    "left-anterior-superior": (-1.0, 1.0, 1.0), "las": (-1.0, 1.0, 1.0),
+    "right-anterior-superior": (1.0, 1.0, 1.0), "ras": (1.0, 1.0, 1.0),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class LabelMap:
+    """Integer labels (I, J, K) and the affine taking voxel-centre indices to RAS mm."""
+
+    data: np.ndarray
+    affine: np.ndarray
+    source: str = "image"
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Voxel size (mm) along each index axis."""
+        return np.linalg.norm(self.affine[:3, :3], axis=0)
+
+    def world_to_index(self, points: np.ndarray) -> np.ndarray:
+        """Continuous index coordinates (m, 3) of world points (m, 3)."""
+        inv = np.linalg.inv(self.affine)
+        return np.asarray(points, float).reshape(-1, 3) @ inv[:3, :3].T + inv[:3, 3]
+
+    def labels_at(self, points: np.ndarray) -> np.ndarray:
+        """Label of the nearest voxel of each point; -1 outside the grid."""
+        idx = np.rint(self.world_to_index(points)).astype(np.int64)
+        ok = np.all((idx >= 0) & (idx < np.array(self.data.shape)), axis=1)
+        out = np.full(idx.shape[0], -1, np.int64)
+        out[ok] = self.data[idx[ok, 0], idx[ok, 1], idx[ok, 2]]
+        return out
+
+    def present_labels(self) -> list[int]:
+        """The label values that occur, ascending."""
+        if self.data.dtype.itemsize <= 2:
+            return np.flatnonzero(np.bincount(self.data.ravel())).tolist()
+        return np.unique(self.data).tolist()
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """World box (low, high) holding every voxel (centres +- half a voxel)."""
+        corners = np.array([[i, j, k] for i in (-0.5, self.data.shape[0] - 0.5)
+                             for j in (-0.5, self.data.shape[1] - 0.5)
+                             for k in (-0.5, self.data.shape[2] - 0.5)])
+        world = corners @ self.affine[:3, :3].T + self.affine[:3, 3]
+        return world.min(axis=0), world.max(axis=0)
+
+
+def read_label_map(path: str | Path) -> LabelMap:
+    """Read a NIfTI or NRRD label map, or a folder holding a DICOM series, into the RAS world
+    frame (cached per file version)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(str(path), "", "no such file")
+    files = [path, *path.iterdir()] if path.is_dir() else [path]
+    stamp = max(f.stat().st_mtime_ns for f in files)
+    return _read_cached(str(path.resolve()), stamp)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_cached(path: str, mtime_ns: int) -> LabelMap:  # noqa: ARG001 (cache key)
+    name = path.lower()
+    if Path(path).is_dir():
+        from .dicom_series import read_dicom_series
+
+        data, affine = read_dicom_series(path)
+    elif name.endswith((".nii", ".nii.gz")):
+        data, affine = _read_nifti(path)
+    elif name.endswith((".nrrd", ".nhdr")):
+        data, affine = _read_nrrd(path)
+    elif name.endswith(".dcm"):
+        raise InputError(path, "", "a DICOM series is read from its folder: name the folder, not a slice")
+    else:
+        raise InputError(path, "", "unknown image format (expected .nii, .nii.gz, .nrrd, .nhdr "
+                         "or a DICOM series folder)")
+    if not np.all(np.isfinite(affine)) or abs(np.linalg.det(affine[:3, :3])) < 1e-12:
+        raise InputError(path, "affine", "voxel-to-world transform is singular or not finite")
+    data = _integer_labels(path, data)
+    data.flags.writeable = False
+    return LabelMap(data, affine, path)
+
+
+def _read_nifti(path: str) -> tuple[np.ndarray, np.ndarray]:
+    import nibabel as nib
+
+    try:
+        img = nib.load(path)
+    except Exception as exc:  # nibabel raises many types for a corrupt file
+        raise InputError(path, "", f"cannot read NIfTI: {exc}") from None
+    header = img.header
+    if int(header["sform_code"]) <= 0 and int(header["qform_code"]) <= 0:
+        raise InputError(path, "sform_code", "neither sform nor qform is set: no world frame")
+    try:
+        data = np.asanyarray(img.dataobj)
+    except Exception as exc:  # a truncated or corrupt (gzip) stream fails only here
+        raise InputError(path, "data", f"cannot read the voxels (truncated or corrupt?): {exc}") from None
+    return data, np.asarray(img.affine, float)
+
+
+def _read_nrrd(path: str) -> tuple[np.ndarray, np.ndarray]:
+    import nrrd
+
+    try:
+        data, header = nrrd.read(path)
+    except Exception as exc:  # pynrrd raises NRRDError, ValueError, OSError ...
+        raise InputError(path, "", f"cannot read NRRD: {exc}") from None
+    if "space" not in header:
+        raise InputError(path, "space", "missing: the file names no patient frame")
+    space = str(header["space"]).lower()
+    if space not in _NRRD_TO_RAS:
+        raise InputError(path, "space", f"unsupported {header['space']!r} (use LPS, LAS or RAS)")
+    if "space directions" not in header:
+        raise InputError(path, "space directions", "missing")
+    dirs = np.asarray(header["space directions"], float)
+    if dirs.shape != (3, 3) or not np.all(np.isfinite(dirs)):
+        raise InputError(path, "space directions", "expected three finite 3-vectors (a 3-D label map)")
+    if abs(np.linalg.det(dirs)) < 1e-12:
+        raise InputError(path, "space directions", "not invertible")
+    origin = np.asarray(header.get("space origin", np.zeros(3)), float)
+    affine = np.eye(4)
+    affine[:3, :3] = dirs.T
+    affine[:3, 3] = origin
+    return data, np.diag([*_NRRD_TO_RAS[space], 1.0]) @ affine
+
+
+def _integer_labels(path: str, data: np.ndarray) -> np.ndarray:
+    data = np.asarray(data)
+    if data.ndim == 4 and data.shape[3] == 1:
+        data = data[..., 0]
+    if data.ndim != 3:
+        raise InputError(path, "data", f"expected a 3-D label map, got shape {data.shape}")
+    if data.dtype.kind == "f":
+        if np.isnan(data).any():
+            raise InputError(path, "data", "contains NaN")
+        if not np.all(np.isfinite(data)) or np.any(data != np.rint(data)):
+            raise InputError(path, "data", "labels must be integers")
+    elif data.dtype.kind not in "iub":
+        raise InputError(path, "data", f"unsupported voxel type {data.dtype}")
+    if data.size and data.min() < 0:
+        raise InputError(path, "data", "labels must be >= 0")
+    top = int(data.max()) if data.size else 0
+    dtype = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
+    return np.ascontiguousarray(data, dtype)
+
+
+def write_nifti(path: str | Path, data: np.ndarray, affine: np.ndarray) -> None:
+    """Write a label map (RAS affine) as NIfTI with sform and qform set (code 1)."""
+    import nibabel as nib
+
+    img = nib.Nifti1Image(np.asarray(data, np.uint8 if data.max() < 256 else np.int16), affine)
+    img.set_sform(affine, code=1)
+    img.set_qform(affine, code=1)
+    nib.save(img, str(path))
+
+
+def write_nrrd(path: str | Path, data: np.ndarray, affine: np.ndarray,
+               space: str = "left-posterior-superior") -> None:
+    """Write a label map given with a RAS affine as NRRD in ``space`` (gzip)."""
+    import nrrd
+
+    affine = np.diag([*_NRRD_TO_RAS[space], 1.0]) @ np.asarray(affine, float)
+    header = {"space": space, "space directions": affine[:3, :3].T, "space origin": affine[:3, 3],
+              "kinds": ["domain"] * 3, "encoding": "gzip"}
+    nrrd.write(str(path), np.asarray(data, np.uint8 if data.max() < 256 else np.int16), header)
+
+

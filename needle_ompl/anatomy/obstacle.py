@@ -1,0 +1,263 @@
+"""Segmentation structures as one scene obstacle, known where the needle can be.
+
+**Scene entry** (``type: segmentation``)::
+
+    {type: segmentation, image: chest.seg.nrrd, labels: [ribs, vessels, 7],
+     label_names: names.json, representation: distance_field}
+
+``image`` (relative to the scene file's folder, or absolute) is a label map (NIfTI, NRRD, a DICOM
+series folder), a 3D Slicer ``.seg.nrrd`` or a folder of per-structure NIfTI masks
+(:mod:`.structures`); ``labels`` names the obstacle structures by name or label value;
+``label_names`` (optional, label maps only) is a names file (:mod:`.label_names`);
+``representation`` is ``distance_field`` (default: a voxel signed distance field,
+:mod:`.distance_field`) or ``mesh`` (marching-cubes surfaces in an fcl BVH, :mod:`.mesh_world`).
+
+**Where it is known.** The scene binds its :class:`~.crop.Reach` (the box every point of a plan
+lies in) before it is checked. The obstacle then reads its voxels inside that box grown by
+``GROWTH`` mm on every side (clipped to the image), computes the field there and keeps it on the
+reach box, so the field equals the whole image's wherever the distance to the nearest obstacle
+(or, inside, to free space) is at most ``GROWTH``, and is at least ``GROWTH`` elsewhere: every
+collision a plan can meet is seen exactly. Outside the box the field extends as described in
+:mod:`.distance_field` (points there are on no plan). A ``which`` volume on the same box holds,
+per voxel, 1 + the index of the obstacle structure it belongs to (0: none), for drawing each
+structure in its colour and for inside tests.
+
+**Cache.** Field, ``which`` and the box are stored in the field cache next to the scene
+(:mod:`.field_cache`), keyed by the files' content hash, the structures, the grid, the box, the
+representation and ``GROWTH``; a second load of the same scene reads no voxels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..collision import CollisionWorld, WorldObstacle
+from ..errors import InputError
+from ..obstacles import Obstacle, register_obstacle_type
+from .catalogue import open_segmentation
+from .crop import Reach, box_affine, grow, index_box
+from .distance_field import DistanceFieldWorld, max_differences, signed_distance
+from .field_cache import FieldCache
+from .structures import Box, Segmentation, Structure
+
+REPRESENTATIONS = ("distance_field", "mesh")
+DEFAULT_REPRESENTATION = "distance_field"
+GROWTH = 15.0
+"""mm of image read around the reach box: the field is exact up to this distance."""
+PAD_VOXELS = 2
+"""Voxels added to the reach box on each side (beyond its margin in mm)."""
+
+
+class SegmentationObstacle(WorldObstacle):
+    """The voxels of ``labels`` (names or label values) of a segmentation, as one obstacle.
+
+    ``image`` is the path as the scene file writes it, ``path`` the resolved file or folder;
+    ``cache_dir`` the folder whose ``.needle-ompl-cache`` holds its fields.
+    """
+
+    def __init__(self, image: str, path: Path, labels: Sequence[str | int],
+                 representation: str = DEFAULT_REPRESENTATION, source: str = "scene",
+                 field: str = "obstacles[0]", label_names: str | None = None,
+                 cache_dir: Path | None = None) -> None:
+        if representation not in REPRESENTATIONS:
+            raise InputError(source, field + ".representation",
+                             f"unknown {representation!r} (known: {', '.join(REPRESENTATIONS)})")
+        self.image = image
+        self.path = Path(path)
+        self.label_names = label_names
+        self.representation = representation
+        self.source, self.field = source, field
+        names_path = None if label_names is None else _resolve(label_names, cache_dir)
+        self.cache = FieldCache(cache_dir if cache_dir is not None else self.path.parent)
+        self.segmentation: Segmentation = open_segmentation(self.path, names_path, self.cache)
+        self.structures: tuple[Structure, ...] = tuple(
+            self.segmentation.find(list(labels), source, f"{field}.labels"))
+        self.labels = tuple(labels)
+        self.reach: Reach | None = None
+        self._volumes: dict[str, Any] | None = None
+
+    # -- where the needle can be ------------------------------------------------------------
+
+    def bind_reach(self, reach: Reach) -> None:
+        """Know the obstacle only inside ``reach`` (the scene calls this before its checks)."""
+        self.reach = reach
+        self._volumes = None
+
+    def box(self) -> Box:
+        """The index box of the grid the field covers (the whole grid without a reach)."""
+        shape = self.segmentation.shape
+        whole: Box = tuple(slice(0, n) for n in shape)  # type: ignore[assignment]
+        if self.reach is None:
+            return whole
+        box = index_box(self.segmentation.affine, shape, *self.reach.world_box(), pad=PAD_VOXELS)
+        if box is None:  # the image lies wholly outside the reach: keep one voxel of it
+            return tuple(slice(0, 1) for _ in shape)  # type: ignore[return-value]
+        return box
+
+    def volumes(self) -> dict[str, Any]:
+        """``sdf`` (float32, mm), ``which`` (uint8) and ``affine`` of the box (cached)."""
+        if self._volumes is None:
+            box = self.box()
+            key = {"field": self.segmentation.content, "structures": _key(self.structures),
+                   "shape": list(self.segmentation.shape), "affine": _rounded(self.segmentation.affine),
+                   "box": [[s.start, s.stop] for s in box], "growth": GROWTH}
+            hit = self.cache.load(key)
+            if hit is None:
+                arrays = self._build(box)
+                self.cache.store(key, arrays, {"image": str(self.path)})
+            else:
+                arrays = hit[0]
+            self._volumes = {**arrays, "affine": box_affine(self.segmentation.affine, box), "box": box}
+        return self._volumes
+
+    def _build(self, box: Box) -> dict[str, np.ndarray]:
+        seg = self.segmentation
+        spacing = seg.spacing
+        outer = grow(box, seg.shape, GROWTH / spacing)
+        which = np.zeros(tuple(s.stop - s.start for s in outer), np.uint8)
+        for i, s in enumerate(self.structures):
+            self._check_not_empty(s)
+            hit = seg.mask([s], outer)
+            which[hit & (which == 0)] = i + 1
+        inner = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
+        mask = which > 0
+        if mask.any() and not mask.all():
+            sdf = signed_distance(mask, spacing)[inner]
+        else:  # no boundary within GROWTH of the box
+            sdf = np.full(which[inner].shape, -GROWTH if mask.all() else GROWTH, np.float32)
+        sdf = np.ascontiguousarray(sdf, np.float32)
+        return {"sdf": sdf, "which": np.ascontiguousarray(which[inner]), "diffs": max_differences(sdf)}
+
+    def _check_not_empty(self, s: Structure) -> None:
+        if not np.any(self.segmentation.layer(s.layer, None) == s.value):
+            raise InputError(self.source, self.field + ".labels",
+                             f"structure {s.name!r} of {self.path} has no voxels")
+
+    # -- obstacle interface -----------------------------------------------------------------
+
+    def which_at(self, points: np.ndarray) -> np.ndarray:
+        """1 + index of the obstacle structure at the nearest voxel of each point (0: none or
+        outside the box)."""
+        v = self.volumes()
+        return voxel_lookup(v["which"], v["affine"], points, 0)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """True where the nearest voxel of a point is an obstacle voxel (within the box)."""
+        return self.which_at(points) > 0
+
+    def mesh(self, step: int = 3):
+        """A display surface of every obstacle structure (trimesh, world mm)."""
+        import trimesh
+
+        from .surface import surface_mesh
+
+        v = self.volumes()
+        return trimesh.Trimesh(*surface_mesh(np.asarray(v["which"]) > 0, v["affine"], step), process=False)
+
+    def structure_meshes(self, step: int = 2) -> list[tuple[Structure, Any]]:
+        """(structure, display surface) of each obstacle structure with voxels in the box."""
+        import trimesh
+
+        from .surface import surface_mesh
+
+        v = self.volumes()
+        which = np.asarray(v["which"])
+        out = []
+        for i, s in enumerate(self.structures):
+            m = which == i + 1
+            if m.any():
+                out.append((s, trimesh.Trimesh(*surface_mesh(m, v["affine"], step), process=False)))
+        return out
+
+    def world(self) -> CollisionWorld:
+        v = self.volumes()
+        if "world" not in v:
+            v["world"] = _world(self, v)
+        return v["world"]
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        return self.world().clearance(points)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"type": "segmentation", "image": self.image, "labels": list(self.labels)}
+        if self.label_names is not None:
+            out["label_names"] = self.label_names
+        out["representation"] = self.representation
+        return out
+
+
+def _world(ob: SegmentationObstacle, v: dict[str, Any]) -> CollisionWorld:
+    if ob.representation == "mesh":
+        from .mesh_world import MeshWorld
+        from .surface import surface_mesh
+
+        mask = np.asarray(v["which"]) > 0
+        if not mask.any():
+            return _empty_world(v)
+        return MeshWorld(*surface_mesh(mask, v["affine"]), ob.contains)
+    return DistanceFieldWorld(v["sdf"], v["affine"], v["diffs"])
+
+
+def _empty_world(v: dict[str, Any]) -> CollisionWorld:
+    return DistanceFieldWorld(np.full((2, 2, 2), GROWTH, np.float32), v["affine"])
+
+
+def voxel_lookup(volume: np.ndarray, affine: np.ndarray, points: np.ndarray, outside: int) -> np.ndarray:
+    """``volume`` at the nearest voxel of each world point (m, 3); ``outside`` off the grid."""
+    inv = np.linalg.inv(affine)
+    idx = np.rint(np.asarray(points, float).reshape(-1, 3) @ inv[:3, :3].T + inv[:3, 3]).astype(np.int64)
+    ok = np.all((idx >= 0) & (idx < np.array(volume.shape)), axis=1)
+    out = np.full(idx.shape[0], outside, np.int64)
+    out[ok] = volume[idx[ok, 0], idx[ok, 1], idx[ok, 2]]
+    return out
+
+
+def _key(structures: Sequence[Structure]) -> list[list[Any]]:
+    return [[s.name, s.value, s.layer] for s in structures]
+
+
+def _rounded(affine: np.ndarray) -> list[float]:
+    return [round(float(v), 6) for v in np.asarray(affine).ravel()]
+
+
+def _resolve(name: str, base_dir: Path | None) -> Path:
+    p = Path(name)
+    return p if p.is_absolute() or base_dir is None else base_dir / p
+
+
+def label_list(source: str, field: str, value: Any) -> list[str | int]:
+    if not isinstance(value, list) or not value:
+        raise InputError(source, field, f"expected a non-empty list of structure names or labels, "
+                         f"got {value!r}")
+    for i, v in enumerate(value):
+        ok = (isinstance(v, str) and v.strip()) or (isinstance(v, (int, np.integer))
+                                                    and not isinstance(v, bool) and v >= 0)
+        if not ok:
+            raise InputError(source, f"{field}[{i}]", f"expected a structure name or a label >= 0, got {v!r}")
+    return [v if isinstance(v, str) else int(v) for v in value]
+
+
+def _parse(source: str, field: str, obj: dict[str, Any], base_dir: Path | None) -> Obstacle:
+    from ..validate import no_unknown_keys, require
+
+    no_unknown_keys(source, obj, {"type", "image", "labels", "label_names", "representation"}, field + ".")
+    image = require(source, obj, "image", field + ".")
+    if not isinstance(image, str) or not image:
+        raise InputError(source, field + ".image", f"expected a file path, got {image!r}")
+    path = _resolve(image, base_dir)
+    if not path.exists():
+        raise InputError(source, field + ".image", f"no such file {path}")
+    names = obj.get("label_names")
+    if names is not None and (not isinstance(names, str) or not _resolve(names, base_dir).is_file()):
+        raise InputError(source, field + ".label_names", f"no such file {names!r}")
+    labels = label_list(source, field + ".labels", require(source, obj, "labels", field + "."))
+    rep = obj.get("representation", DEFAULT_REPRESENTATION)
+    return SegmentationObstacle(image, path, labels, str(rep), source, field, names, base_dir)
+
+
+register_obstacle_type("segmentation", _parse)
+
