@@ -80,7 +80,11 @@ def check_study(study: Study) -> None:
             raise InputError("--scene", "", "a scene study needs a scene file")
         from . import scene as scene_mod
 
-        scene_mod.load(study.scene)  # validate once, in the parent
+        from .tissue_field import field_for
+
+        # validate once, in the parent, which also builds the scene's cached fields (collision,
+        # tissue) so that the workers memory-map them instead of each computing its own
+        field_for(scene_mod.load(study.scene))
 
 
 def _scene_for(study: Study, index: int):

@@ -113,7 +113,7 @@ def _median(values: list[float]) -> float:
     return statistics.median(values) if values else math.nan
 
 
-def _baseline_site(rev: str) -> Path:
+def baseline_site(rev: str) -> Path:
     """``needle_ompl`` of git revision ``rev``, installed (not editable) into out/baseline-REV/site."""
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True,
                          capture_output=True, text=True).stdout.strip()
@@ -152,7 +152,7 @@ def cold(args: argparse.Namespace) -> None:
 
     codes = {"this": {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}}
     if args.baseline:
-        site = _baseline_site(args.baseline)
+        site = baseline_site(args.baseline)
         codes[f"baseline {args.baseline}"] = {**codes["this"], "PYTHONPATH": str(site)}
     folder = Path(tempfile.mkdtemp(prefix="bench-cold-"))
     scenes = []

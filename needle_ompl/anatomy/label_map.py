@@ -1,7 +1,7 @@
 """Label maps (NIfTI, NRRD, DICOM series) on disk, in the project's image world frame.
 
 **World frame.** Every image is converted once, at load time, to the project's image world
-frame: **RAS+ millimetres** (+x toward the patient's left, +y anterior, +z superior), the
+frame: **RAS+ millimetres** (+x toward the patient's right, +y anterior, +z superior), the
 NIfTI convention. A :class:`LabelMap` holds the label array in
 index order (i, j, k) and the 4x4 affine taking the index of a voxel *centre* to RAS mm:
 
@@ -24,6 +24,7 @@ import functools
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from ..errors import InputError
@@ -62,9 +63,10 @@ class LabelMap:
         return out
 
     def present_labels(self) -> list[int]:
-        """The label values that occur, ascending."""
+        """The label values that occur, ascending (one pass, no copy for 8- and 16-bit maps)."""
         if self.data.dtype.itemsize <= 2:
-            return np.flatnonzero(np.bincount(self.data.ravel())).tolist()
+            counts = _label_counts(self.data.ravel(order="K"), 1 << (8 * self.data.dtype.itemsize))
+            return np.flatnonzero(counts).tolist()
         return np.unique(self.data).tolist()
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -170,7 +172,16 @@ def _integer_labels(path: str, data: np.ndarray) -> np.ndarray:
         raise InputError(path, "data", "labels must be >= 0")
     top = int(data.max()) if data.size else 0
     dtype = np.uint8 if top < 1 << 8 else np.uint16 if top < 1 << 16 else np.uint32
-    return np.ascontiguousarray(data, dtype)
+    return np.asarray(data, dtype)  # in the file's own memory order: a C-order copy costs seconds
+
+
+@numba.njit(cache=True)
+def _label_counts(flat: np.ndarray, size: int) -> np.ndarray:
+    """How often each value 0..size-1 occurs in ``flat``."""
+    counts = np.zeros(size, np.int64)
+    for v in flat:
+        counts[v] += 1
+    return counts
 
 
 def write_nifti(path: str | Path, data: np.ndarray, affine: np.ndarray) -> None:

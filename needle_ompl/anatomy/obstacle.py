@@ -115,14 +115,22 @@ class SegmentationObstacle(WorldObstacle):
         return self._volumes
 
     def _build(self, box: Box) -> dict[str, np.ndarray]:
+        """Read each layer once (whole, to tell an empty structure), keep the grown box."""
         seg = self.segmentation
         spacing = seg.spacing
         outer = grow(box, seg.shape, GROWTH / spacing)
         which = np.zeros(tuple(s.stop - s.start for s in outer), np.uint8)
-        for i, s in enumerate(self.structures):
-            self._check_not_empty(s)
-            hit = seg.mask([s], outer)
-            which[hit & (which == 0)] = i + 1
+        for layer in sorted({s.layer for s in self.structures}):
+            data = seg.layer(layer, None)
+            part = np.asarray(data[outer])
+            for i, s in enumerate(self.structures):
+                if s.layer != layer:
+                    continue
+                if not np.any(data == s.value):
+                    raise InputError(self.source, self.field + ".labels",
+                                     f"structure {s.name!r} of {self.path} has no voxels")
+                which[(part == s.value) & (which == 0)] = i + 1
+            del data, part
         inner = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
         mask = which > 0
         if mask.any() and not mask.all():
@@ -131,11 +139,6 @@ class SegmentationObstacle(WorldObstacle):
             sdf = np.full(which[inner].shape, -GROWTH if mask.all() else GROWTH, np.float32)
         sdf = np.ascontiguousarray(sdf, np.float32)
         return {"sdf": sdf, "which": np.ascontiguousarray(which[inner]), "diffs": max_differences(sdf)}
-
-    def _check_not_empty(self, s: Structure) -> None:
-        if not np.any(self.segmentation.layer(s.layer, None) == s.value):
-            raise InputError(self.source, self.field + ".labels",
-                             f"structure {s.name!r} of {self.path} has no voxels")
 
     # -- obstacle interface -----------------------------------------------------------------
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 from .. import plugins
@@ -40,7 +41,9 @@ def run(args: argparse.Namespace) -> int:
     if args.planner not in plugins.names("planners"):
         raise InputError("--planner", "", f"unknown planner {args.planner!r} "
                          f"(known: {', '.join(plugins.names('planners'))})")
+    t_load = time.perf_counter()
     scene = scene_mod.load(args.scene)
+    load_time = time.perf_counter() - t_load
     out = Path(args.out) if args.out else None
     if out is not None and not out.parent.exists():
         raise InputError("--out", "", f"directory {out.parent} does not exist")
@@ -55,12 +58,13 @@ def run(args: argparse.Namespace) -> int:
                            keep_tree=args.tree)
     if live and result.trace:
         print(file=sys.stderr)
+    result.stats["load_time"] = load_time
     plan = planning.plan_to_dict(result)
     if out is not None:
         write_json_atomic(out, plan)
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
-    extra += f", setup {result.stats['setup_time']:.2f} s"
+    extra += f", scene {load_time:.2f} s, setup {result.stats['setup_time']:.2f} s"
     if result.solved:
         print(f"solved {scene.name}: max force {plan['max_force']:.4g} mN/mm, "
               f"length {plan['length']:.2f} mm, "

@@ -8,6 +8,11 @@ is stopped on the way out. With ``--html OUT``: write one self-contained page (w
 The scene (obstacles, bounds) comes from ``--scene``, else from the first plan's
 ``scene.source`` when that file exists, else only the plans and their insertion site and
 target are drawn.
+
+``--image CT.nrrd|CT.nii.gz`` adds the image's three orthogonal slices through the target
+(:mod:`needle_ompl.viz.image_planes`), in a grey window (``--image-window LO,HI``; default
+-1000..400 HU for a CT). The image is read and cut before any server starts: a missing,
+unreadable or not 3-D image, or one that does not hold the target, is an InputError (exit 2).
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+from typing import Any
 
 from ..errors import InputError
 
@@ -39,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="drawn needle radius (default: diameter/2 + clearance)")
     parser.add_argument("--no-tree", action="store_true",
                         help="do not draw a search tree the plan carries (its 'tree' edges)")
+    parser.add_argument("--image", metavar="CT.nrrd|CT.nii.gz",
+                        help="draw this image's three orthogonal slices through the target (RAS mm)")
+    parser.add_argument("--image-window", metavar="LO,HI",
+                        help="grey window of --image (default: -1000,400 for a CT, else the "
+                             "1st..99th percentile)")
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -54,6 +65,29 @@ def _check(args: argparse.Namespace) -> None:
             raise InputError("--" + name.replace("_", "-"), "", f"must be positive, got {value}")
     if args.html is not None and not Path(args.html).parent.exists():
         raise InputError("--html", "", f"directory {Path(args.html).parent} does not exist")
+    if args.image_window is not None and args.image is None:
+        raise InputError("--image-window", "", "needs --image")
+
+
+def _window(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError("--image-window", "", f"expected LO,HI, got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+        raise InputError("--image-window", "", f"expected finite LO < HI, got {text!r}")
+    return lo, hi
+
+
+def _planes(image: str, window: tuple[float, float] | None, scene: Any, plan: dict[str, Any]) -> tuple:
+    """The image's three slices through the target (the scene's, else the plan's)."""
+    from ..viz.image_planes import orthogonal_planes, read_image
+    from ..viz.meshcat_scene import Markers
+
+    target = (Markers.from_scene(scene) if scene is not None else Markers.from_plan(plan)).target
+    return tuple(orthogonal_planes(read_image(image), target, window))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,11 +97,13 @@ def run(args: argparse.Namespace) -> int:
     from ..viz.live import view_plans
     from ..viz.meshcat_scene import Markers, ViewOptions
 
+    window = _window(args.image_window)
     plans = [read_plan(p) for p in args.plans]
     scene = scene_mod.load(args.scene) if args.scene else scene_for_plan(plans[0], args.plans[0])
+    planes = () if args.image is None else _planes(args.image, window, scene, plans[0])
     options = ViewOptions(quantity=args.colour, frames=args.frames, play=args.play,
                           scale_max=args.scale_max, tube_radius=args.tube_radius,
-                          show_tree=not args.no_tree)
+                          show_tree=not args.no_tree, planes=planes)
     if args.html is not None:
         from ..viz.static import write_html
 

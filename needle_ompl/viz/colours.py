@@ -439,12 +439,14 @@ def colourbar_png(scale: ColourScale, height: int = 720) -> tuple[bytes, float]:
 
 
 def legend_png(entries: Sequence[tuple[str, tuple[int, int, int], str]],
-               notes: Sequence[str] = (), row: int = 44) -> tuple[bytes, float]:
-    """A legend of plans (label, identity colour, detail line) plus notes; (PNG, aspect)."""
+               notes: Sequence[str] = (), row: int = 44,
+               swatches: Sequence[tuple[str, tuple[int, int, int]]] = ()) -> tuple[bytes, float]:
+    """A legend of plans (label, identity colour, detail line; two rows each), then swatches
+    (name, colour; one row each: the anatomy's structures), then notes; (PNG, aspect)."""
     from PIL import Image, ImageDraw
 
     width = row * 14
-    height = row * (len(entries) * 2 + len(notes)) + row // 2
+    height = row * (len(entries) * 2 + len(swatches) + len(notes)) + row // 2
     img = Image.new("RGBA", (width, height), (255, 255, 255, 215))
     draw = ImageDraw.Draw(img)
     big, small = _font(int(row * 0.62)), _font(int(row * 0.48))
@@ -455,6 +457,11 @@ def legend_png(entries: Sequence[tuple[str, tuple[int, int, int], str]],
         draw.text((row * 3 // 2, y + row // 2), label, fill=(0, 0, 0), font=big, anchor="lm")
         draw.text((row * 3 // 2, y + row + row // 2), detail, fill=(50, 50, 50), font=small, anchor="lm")
         y += 2 * row
+    for name, colour in swatches:
+        draw.rectangle([row // 4 + row // 4, y + row // 4, row // 4 + 3 * row // 4, y + row - row // 4],
+                       fill=tuple(int(c) for c in colour), outline=(0, 0, 0))
+        draw.text((row * 3 // 2, y + row // 2), name, fill=(0, 0, 0), font=small, anchor="lm")
+        y += row
     for note in notes:
         draw.text((row // 4, y + row // 2), note, fill=(70, 70, 70), font=small, anchor="lm")
         y += row

@@ -140,13 +140,13 @@ def projections_figure(views: Sequence[PlanView], scene: Scene | None = None,
             ax.add_collection(lc)
             ax.plot(p[:, 0], p[:, 1], color=_rgb(v), lw=0.8, alpha=0.9, label=v.label)
         if markers is not None:
-            ax.plot(markers.insertion[i], markers.insertion[j], "o", color="#1a9850", ms=7, label="insertion")
-            ax.plot(markers.target[i], markers.target[j], "*", color="#d73027", ms=12, label="target")
+            ax.plot(markers.insertion[i], markers.insertion[j], "o", color="#7b3294", ms=7, label="insertion")
+            ax.plot(markers.target[i], markers.target[j], "*", color="#1a9850", ms=12, label="target")
             d = markers.target_direction
             if d is not None:
                 ax.annotate("", xy=(markers.target[i] + 8 * d[i], markers.target[j] + 8 * d[j]),
                             xytext=(markers.target[i], markers.target[j]),
-                            arrowprops={"arrowstyle": "->", "color": "#d73027"})
+                            arrowprops={"arrowstyle": "->", "color": "#1a9850"})
         ax.set_aspect("equal", adjustable="datalim")
         ax.autoscale_view()
         ax.set_xlabel(f"{names[i]} (mm)")

@@ -6,7 +6,11 @@ Inputs are in the project's millimetres; this module (and only this layer) conve
 recorder of :mod:`needle_ompl.viz.static`), so the live viewer and the static HTML show the
 same scene. Object paths (the viewer's scene tree, under ``/meshcat`` unless noted)::
 
-    obstacles/NNN_<type>        one per obstacle (drawer registered per type)
+    obstacles/NNN_<type>        one per obstacle (drawer registered per type); a segmentation
+    obstacles/NNN_segmentationobstacle/<structure>   has one child per obstacle structure,
+                                in its colour (:mod:`needle_ompl.viz.anatomy_colours`)
+    image/<sagittal|coronal|axial>   the image's slices through the target (``--image``),
+                                textured quads with the image's orientation
     markers/insertion, markers/target[, markers/target_direction][, markers/insertion_direction]
     bounds                      workspace box (line segments)
     plans/<key>/f_perp          tube coloured by f_perp(s) of the final shape (shown first
@@ -19,6 +23,11 @@ same scene. Object paths (the viewer's scene tree, under ``/meshcat`` unless not
                                 carries ``tree`` edges (colours.tree_edges) and show_tree
     /Cameras/default/rotated/<object>/hud/colourbar_<quantity>, .../hud/legend   panels
     /needle_ompl_ready          sentinel, sent last: once it exists the scene is complete
+
+The camera frames the plans, the insertion site, the target and the obstacles (within the
+workspace); a scene with anatomy (a segmentation obstacle: a whole CT is far larger than the
+needle's corridor) frames only the insertion site, the target and the plans, grown by
+:data:`CORRIDOR_MARGIN`. Structures a drawer colours itself are named in the legend.
 
 The animation (meshcat ``set_animation``, boolean ``visible`` tracks) starts with the finished
 plan for one frame, replays the insertion over ``animation_seconds`` and ends on the finished
@@ -37,6 +46,7 @@ import meshcat.transformations as tf
 import numpy as np
 from meshcat.animation import Animation
 
+from ..anatomy.obstacle import SegmentationObstacle
 from ..scene import Scene
 from .colours import (
     QUANTITIES,
@@ -51,6 +61,7 @@ from .colours import (
     legend_png,
     map_colours,
 )
+from .image_planes import Plane
 from .shapes import Ball, Shape, obstacle_shape
 
 MM = 1e-3
@@ -59,7 +70,15 @@ SENTINEL = "/needle_ompl_ready"
 HUD = "/Cameras/default/rotated/<object>/hud"
 HUD_DISTANCE = 0.03
 """Panels hang this far (m) in front of the camera, so they follow it and face it."""
+HUD_RENDER_ORDER = 10
 OBSTACLE_COLOUR = 0xb8b0a8
+TARGET_COLOUR = 0x1a9850
+"""Green: the target (anatomy takes red for arteries, blue for veins)."""
+INSERTION_COLOUR = 0x7b3294
+CORRIDOR_MARGIN = 15.0
+"""mm around plans and markers framed by the camera in scenes with anatomy."""
+LEGEND_STRUCTURES = 16
+"""Structures named in the legend at most (the rest: one note)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +98,8 @@ class ViewOptions:
     obstacle_opacity: float = 0.45
     show_bounds: bool = True
     show_tree: bool = True
+    planes: tuple[Plane, ...] = ()
+    """Image slices to draw (:func:`needle_ompl.viz.image_planes.orthogonal_planes`)."""
 
     def __post_init__(self) -> None:
         if self.quantity not in QUANTITIES:
@@ -89,12 +110,15 @@ class ViewOptions:
 
 @dataclass(frozen=True)
 class BuiltScene:
-    """What :func:`build_scene` drew: object paths (full, for tests), centre (mm), seconds."""
+    """What :func:`build_scene` drew: object paths (full, for tests), centre (mm), seconds,
+    the box the camera frames (low, high; mm) and the legend's structures (name, RGB 0-255)."""
 
     paths: tuple[str, ...]
     centre: np.ndarray
     animation_seconds: float
     scales: dict[str, ColourScale] = field(default_factory=dict)
+    box: tuple[np.ndarray, np.ndarray] | None = None
+    structures: tuple[tuple[str, tuple[int, int, int]], ...] = ()
 
 
 # --------------------------------------------------------------------------------------------
@@ -161,8 +185,11 @@ def _arrow(vis: Any, start: np.ndarray, direction: np.ndarray, length: float, ra
 # Obstacles: drawn from their shape, or by a drawer registered for their type
 
 
-ObstacleDrawer = Callable[[Any, Any, float], None]
-"""drawer(vis, obstacle, opacity): draw one obstacle (mm) at the node ``vis``."""
+Swatch = tuple[str, tuple[int, int, int]]
+"""A legend row: name and colour (RGB 0-255)."""
+ObstacleDrawer = Callable[[Any, Any, float], Sequence[Swatch] | None]
+"""drawer(vis, obstacle, opacity): draw one obstacle (mm) at the node ``vis``; it may return
+legend rows (name, RGB 0-255) for what it drew in its own colours."""
 _DRAWERS: dict[type, ObstacleDrawer] = {}
 
 
@@ -218,9 +245,13 @@ def _content_box(views: Sequence[PlanView], scene: Scene | None,
     if markers.target_direction is not None:
         d = markers.target_direction
         pts.append((markers.target + 0.12 * span * d / np.linalg.norm(d))[None])
-    for ob in scene.obstacles if scene is not None else ():
+    obstacles = scene.obstacles if scene is not None else ()
+    if any(isinstance(ob, SegmentationObstacle) for ob in obstacles):  # anatomy: the corridor
+        allp = np.vstack(pts)
+        return allp.min(axis=0) - CORRIDOR_MARGIN, allp.max(axis=0) + CORRIDOR_MARGIN
+    for ob in obstacles:
         shape = obstacle_shape(ob)
-        if shape is not None:  # framed within the planning workspace (anatomy can be far larger)
+        if shape is not None:  # framed within the planning workspace
             pts.append(np.clip(shape.extent(), scene.bounds_low, scene.bounds_high))
     allp = np.vstack(pts)
     return allp.min(axis=0), allp.max(axis=0)
@@ -240,11 +271,15 @@ def _camera(vis: Any, lo: np.ndarray, hi: np.ndarray, axis: np.ndarray) -> None:
 
 
 def _panel(vis: Any, png: bytes, aspect: float, height: float, centre: tuple[float, float]) -> None:
-    """A textured card ``height`` m tall at camera-space (x, y), facing the camera."""
+    """A textured card ``height`` m tall at camera-space (x, y), facing the camera, drawn after
+    everything else (the node's group ``renderOrder``: a translucent surface around the camera
+    would otherwise veil it)."""
     tex = g.ImageTexture(g.PngImage(png))
     card = g.Box([height * aspect, height, 1e-5])
     vis.set_object(card, g.MeshBasicMaterial(map=tex, transparent=True, depthTest=False, side=0))
     vis.set_transform(tf.translation_matrix([centre[0], centre[1], -HUD_DISTANCE]))
+    vis.window.send(_RawCommand({"type": "set_property", "path": vis.path.lower(),  # keeps the case
+                                 "property": "renderOrder", "value": HUD_RENDER_ORDER}))
 
 
 def _switch_control(keys: Sequence[str]) -> dict[str, Any]:
@@ -286,10 +321,17 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
     vis["/Axes"].set_property("visible", False)
     _camera(vis, lo, hi, markers.target - markers.insertion)
 
+    from .meshcat_anatomy import draw_plane  # (importing it also registers the segmentation drawer)
+
+    swatches: list[Swatch] = []
     for i, ob in enumerate(scene.obstacles if scene is not None else ()):
         drawer = obstacle_drawer(ob)
         if drawer is not None:
-            drawer(node(f"obstacles/{i:03d}_{type(ob).__name__.lower()}"), ob, opt.obstacle_opacity)
+            path = f"obstacles/{i:03d}_{type(ob).__name__.lower()}"
+            rows = drawer(node(path), ob, opt.obstacle_opacity)
+            swatches += [r for r in rows or () if r not in swatches]
+    for plane in opt.planes:
+        draw_plane(node(f"image/{plane.name}"), plane)
     if scene is not None and opt.show_bounds:
         b0, b1 = scene.bounds_low, scene.bounds_high
         corners = np.array([[x, y, z] for x in (b0[0], b1[0]) for y in (b0[1], b1[1])
@@ -300,17 +342,17 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
                                                  g.LineBasicMaterial(color=0x8890a0)))
     mark = max(1.2, 1.3 * radius)
     node("markers/insertion").set_object(g.Sphere(max(markers.insertion_tolerance, mark) * MM),
-                                         g.MeshLambertMaterial(color=0x1a9850))
+                                         g.MeshLambertMaterial(color=INSERTION_COLOUR))
     vis["markers/insertion"].set_transform(tf.translation_matrix(markers.insertion * MM))
-    node("markers/target").set_object(g.Sphere(mark * 1.3 * MM), g.MeshLambertMaterial(color=0xd73027))
+    node("markers/target").set_object(g.Sphere(mark * 1.3 * MM), g.MeshLambertMaterial(color=TARGET_COLOUR))
     vis["markers/target"].set_transform(tf.translation_matrix(markers.target * MM))
     span = float(np.linalg.norm(markers.target - markers.insertion))
     if markers.target_direction is not None:
         _arrow(node("markers/target_direction"), markers.target, markers.target_direction, 0.12 * span,
-               0.35 * mark, 0xd73027)
+               0.35 * mark, TARGET_COLOUR)
     if markers.insertion_direction is not None:
         _arrow(node("markers/insertion_direction"), markers.insertion, markers.insertion_direction,
-               0.12 * span, 0.35 * mark, 0x1a9850)
+               0.12 * span, 0.35 * mark, INSERTION_COLOUR)
 
     frames = [insertion_frames(v, opt.frames, opt.frame_spacing) for v in views] if opt.frames else []
     scales = {q: colour_scale(q, views, frames if q == opt.quantity else (), opt.cmap,
@@ -348,14 +390,20 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
     notes = ["tube: needle + clearance, coloured by its force", "collar: plan colour; bead: peak f\u22a5"]
     if frames:
         notes.append("Open Controls > Animations > play: insertion")
-    png, aspect = legend_png(entries, notes)
-    legend_h = 0.05 * HUD_DISTANCE * (2 * len(entries) + len(notes) + 0.5)
+    if len(swatches) > LEGEND_STRUCTURES:
+        notes.append(f"... and {len(swatches) - LEGEND_STRUCTURES} more (Open Controls > obstacles)")
+    if opt.planes:
+        lo_w, hi_w = opt.planes[0].window
+        notes.append(f"image slices through the target, grey {lo_w:g}..{hi_w:g}")
+    shown = swatches[:LEGEND_STRUCTURES]
+    png, aspect = legend_png(entries, notes, swatches=shown)
+    legend_h = 0.05 * HUD_DISTANCE * (2 * len(entries) + len(shown) + len(notes) + 0.5)
     _panel(node(f"{HUD}/legend"), png, aspect, legend_h,
            (-1.15 * HUD_DISTANCE + legend_h * aspect / 2, 0.72 * HUD_DISTANCE - legend_h / 2))
     if views:
         vis.window.send(_RawCommand(_switch_control(keys)))
     node(SENTINEL).set_object(g.Box([1e-6] * 3), g.MeshBasicMaterial(opacity=0.0, transparent=True))
-    return BuiltScene(tuple(paths), centre, seconds, scales)
+    return BuiltScene(tuple(paths), centre, seconds, scales, (lo, hi), tuple(swatches))
 
 
 def _animate(vis: Any, node: Callable[[str], Any], keys: Sequence[str], frames: Sequence[Sequence[Frame]],
