@@ -31,6 +31,7 @@ illustrative (of the order of the paper's gel fits), not measured lung values.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -44,10 +45,11 @@ from needle_ompl.geometry import arc_apply, axis_angle, frame_from_direction
 
 LABELS = {"body_wall": 1, "rib": 2, "lung": 3, "airway": 4, "artery": 5, "vein": 6, "tumour": 7,
           "mediastinum": 8}
-OBSTACLE_LABELS = (2, 4, 5, 6, 8)
-TISSUE = ({"labels": [1], "mu_rot": 0.232, "mu_norot": 0.248, "f_c": 47.7},
-          {"labels": [3], "mu_rot": 0.15, "mu_norot": 0.16, "f_c": 20.0},
-          {"labels": [7], "mu_rot": 0.30, "mu_norot": 0.32, "f_c": 80.0})
+OBSTACLES = ("rib", "airway", "artery", "vein", "mediastinum")
+OBSTACLE_LABELS = tuple(LABELS[n] for n in OBSTACLES)
+TISSUE = ({"labels": ["body_wall"], "mu_rot": 0.232, "mu_norot": 0.248, "f_c": 47.7},
+          {"labels": ["lung"], "mu_rot": 0.15, "mu_norot": 0.16, "f_c": 20.0},
+          {"labels": ["tumour"], "mu_rot": 0.30, "mu_norot": 0.32, "f_c": 80.0})
 SPACING = (1.0, 1.0, 1.5)
 BODY_AXES = (160.0, 110.0)
 WALL = 15.0
@@ -58,6 +60,8 @@ RIB_PITCH, RIB_HALF_HEIGHT, RIB_DEPTH = 25.0, 5.5, (4.0, 12.0)
 SHRINK, MAX_GENERATION = 0.79, 8
 NEEDLE = {"kappa_max": 0.02, "diameter": 1.0, "clearance": 1.0, "max_length": 250.0}
 IMAGE_NAME = "lung_phantom.nii.gz"
+NAMES_FILE = "lung_phantom_labels.json"
+"""The labels' names (:data:`LABELS`), so scenes, the viewer and tissue entries use them."""
 
 
 def phantom_affine() -> np.ndarray:
@@ -210,8 +214,8 @@ def lung_phantom(seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         "insertion": {"position": [round(float(v), 4) for v in insertion], "tolerance": 0.5},
         "target": {"position": [round(float(v), 4) for v in c],
                    "direction": [round(float(v), 6) for v in direction]},
-        "obstacles": [{"type": "segmentation", "image": IMAGE_NAME, "labels": list(OBSTACLE_LABELS),
-                       "representation": "distance_field"}],
+        "obstacles": [{"type": "segmentation", "image": IMAGE_NAME, "labels": list(OBSTACLES),
+                       "label_names": NAMES_FILE, "representation": "distance_field"}],
         "tissue": [dict(t) for t in TISSUE],
         "force_model": "shear-double",
         "bounds": {"low": [round(float(v), 3) for v in low], "high": [round(float(v), 3) for v in high]},
@@ -261,9 +265,11 @@ def _arc_ok(world: DistanceFieldWorld, p: np.ndarray, target: np.ndarray, kappa:
 
 
 def write_phantom(seed: int, out_dir: str | Path) -> Path:
-    """Write ``lung_phantom.nii.gz`` and ``scene.yaml`` into ``out_dir``; the scene path."""
+    """Write ``lung_phantom.nii.gz``, its label names and ``scene.yaml`` into ``out_dir``; the
+    scene path."""
     out_dir = Path(out_dir)
     data, affine, scene = lung_phantom(seed)
+    (out_dir / NAMES_FILE).write_text(json.dumps({str(v): k for k, v in LABELS.items()}, indent=1) + "\n")
     image = out_dir / IMAGE_NAME
     tmp = out_dir / f".{IMAGE_NAME}.tmp.nii.gz"
     write_nifti(tmp, data, affine)

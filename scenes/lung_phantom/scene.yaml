@@ -12,18 +12,19 @@ target:
 obstacles:
 - type: segmentation
   image: lung_phantom.nii.gz
-  labels: [2, 4, 5, 6, 8]
+  labels: [rib, airway, artery, vein, mediastinum]
+  label_names: lung_phantom_labels.json
   representation: distance_field
 tissue:
-- labels: [1]
+- labels: [body_wall]
   mu_rot: 0.232
   mu_norot: 0.248
   f_c: 47.7
-- labels: [3]
+- labels: [lung]
   mu_rot: 0.15
   mu_norot: 0.16
   f_c: 20.0
-- labels: [7]
+- labels: [tumour]
   mu_rot: 0.3
   mu_norot: 0.32
   f_c: 80.0
