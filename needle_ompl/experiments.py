@@ -79,7 +79,6 @@ def check_study(study: Study) -> None:
         if study.scene is None:
             raise InputError("--scene", "", "a scene study needs a scene file")
         from . import scene as scene_mod
-
         from .tissue_field import field_for
 
         # validate once, in the parent, which also builds the scene's cached fields (collision,

@@ -105,3 +105,19 @@ def arc_to_point(p: np.ndarray, R: np.ndarray, q: np.ndarray, kappa_max: float,
         return None
     length = z if r < 1e-12 else d2 * math.atan2(r, z) / r
     return kappa, math.atan2(y, x) if r > 0.0 else 0.0, length
+
+
+def arc_through(insertion: np.ndarray, target: np.ndarray, kappa: float, psi: float
+                ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The planar arc of curvature kappa from ``insertion`` through ``target``, bending in the
+    plane at angle psi about the chord: (start rotation, tangent at the target, length)."""
+    chord = target - insertion
+    c = float(np.linalg.norm(chord))
+    theta = math.asin(min(1.0, kappa * c / 2.0))
+    Rc = frame_from_direction(chord)
+    axis = Rc @ np.array([-math.sin(psi), math.cos(psi), 0.0])
+    d0 = axis_angle(axis, -theta) @ (chord / c)
+    R0 = frame_from_direction(d0, Rc[:, 0] * math.cos(psi) + Rc[:, 1] * math.sin(psi))
+    length = c if kappa == 0.0 else 2.0 * theta / kappa
+    _, R1 = arc_apply(insertion, R0, kappa, 0.0, length)
+    return R0, R1[:, 2], length

@@ -41,7 +41,7 @@ import yaml
 
 from needle_ompl.anatomy.distance_field import DistanceFieldWorld
 from needle_ompl.anatomy.label_map import write_nifti
-from needle_ompl.geometry import arc_apply, axis_angle, frame_from_direction
+from needle_ompl.geometry import arc_through, axis_angle, frame_from_direction
 
 LABELS = {"body_wall": 1, "rib": 2, "lung": 3, "airway": 4, "artery": 5, "vein": 6, "tumour": 7,
           "mediastinum": 8}
@@ -160,22 +160,6 @@ def _paint(data: np.ndarray, affine: np.ndarray, segs, label: int) -> None:
         sub[...] = flat.reshape(sub.shape)
 
 
-def _arc_from(insertion: np.ndarray, target: np.ndarray, kappa: float, psi: float
-              ) -> tuple[np.ndarray, np.ndarray, float]:
-    """The planar arc of curvature kappa from the insertion site through the target, bending
-    in the plane at angle psi about the chord: (start rotation, target direction, length)."""
-    chord = target - insertion
-    c = float(np.linalg.norm(chord))
-    theta = math.asin(min(1.0, kappa * c / 2.0))
-    Rc = frame_from_direction(chord)
-    axis = Rc @ np.array([-math.sin(psi), math.cos(psi), 0.0])
-    d0 = axis_angle(axis, -theta) @ (chord / c)
-    R0 = frame_from_direction(d0, Rc[:, 0] * math.cos(psi) + Rc[:, 1] * math.sin(psi))
-    length = c if kappa == 0.0 else 2.0 * theta / kappa
-    _, R1 = arc_apply(insertion, R0, kappa, 0.0, length)
-    return R0, R1[:, 2], length
-
-
 def lung_phantom(seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """(labels (I, J, K) uint8, affine, scene dict without the image path) for ``seed``."""
     rng = np.random.default_rng(seed)
@@ -250,7 +234,7 @@ def _insertion(rng: np.random.Generator, world: DistanceFieldWorld, target: np.n
                     if _arc_ok(world, p, target, kappa, psi, tube):
                         score = dist + (0.0 if not straight else 1000.0)
                         if best is None or score < best[0]:
-                            best = (score, p, _arc_from(p, target, kappa, psi)[1])
+                            best = (score, p, arc_through(p, target, kappa, psi)[1])
             if straight and (best is None or dist + 2000.0 < best[0]):
                 best = (dist + 2000.0, p, (target - p) / dist)
     if best is None:
@@ -260,7 +244,7 @@ def _insertion(rng: np.random.Generator, world: DistanceFieldWorld, target: np.n
 
 def _arc_ok(world: DistanceFieldWorld, p: np.ndarray, target: np.ndarray, kappa: float, psi: float,
             tube: float) -> bool:
-    R0, _, length = _arc_from(p, target, kappa, psi)
+    R0, _, length = arc_through(p, target, kappa, psi)
     return world.arc_free(p, R0, kappa, 0.0, length, tube)
 
 

@@ -97,9 +97,9 @@ def _read_cached(path: str, mtime_ns: int) -> LabelMap:  # noqa: ARG001 (cache k
 
         data, affine = read_dicom_series(path)
     elif name.endswith((".nii", ".nii.gz")):
-        data, affine = _read_nifti(path)
+        data, affine = read_nifti(path)
     elif name.endswith((".nrrd", ".nhdr")):
-        data, affine = _read_nrrd(path)
+        data, affine = read_nrrd(path)
     elif name.endswith(".dcm"):
         raise InputError(path, "", "a DICOM series is read from its folder: name the folder, not a slice")
     else:
@@ -112,7 +112,8 @@ def _read_cached(path: str, mtime_ns: int) -> LabelMap:  # noqa: ARG001 (cache k
     return LabelMap(data, affine, path)
 
 
-def _read_nifti(path: str) -> tuple[np.ndarray, np.ndarray]:
+def read_nifti(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(voxels as stored, RAS affine) of a NIfTI file (its best affine; InputError otherwise)."""
     import nibabel as nib
 
     try:
@@ -129,7 +130,8 @@ def _read_nifti(path: str) -> tuple[np.ndarray, np.ndarray]:
     return data, np.asarray(img.affine, float)
 
 
-def _read_nrrd(path: str) -> tuple[np.ndarray, np.ndarray]:
+def read_nrrd(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(voxels as stored, RAS affine) of an NRRD file in LPS, LAS or RAS (InputError otherwise)."""
     import nrrd
 
     try:

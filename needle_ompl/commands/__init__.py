@@ -17,7 +17,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("plan_cmd",
              "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"),
     "plot": ("plot_cmd", "write figures of plans: force profiles, cost versus time, projections (PNG, PDF)"),
-    "scene": ("scene_cmd", "generate a scene file (random-spheres, from-segmentation, lung-phantom)"),
+    "scene": ("scene_cmd", "generate a scene file (random-spheres, from-segmentation, lung-phantom, "
+                           "chest-ct) or derive vessels from a CT"),
     "view": ("view_cmd", "show plans in a 3-D viewer (live in the browser, or a static HTML file)"),
 }
 """Command name -> (module under this package, one-line help)."""

@@ -2,7 +2,7 @@
 
     experiment spheres --envs N --time T [--seed S] [--workers W | --scheduler ADDR] --out DIR [--resume]
     experiment scene SCENE.yaml --runs N --time T ...   (one scene, N seeds)
-    experiment lung [--scene SCENE.yaml] --runs N --time T ...   (the shipped lung phantom)
+    experiment lung [--scene SCENE.yaml|chest-ct] --runs N --time T ...   (the shipped lung phantom)
     experiment report DIR
 
 Each finished run is appended to DIR/results.jsonl at once; Ctrl-C or a kill loses no finished
@@ -36,6 +36,28 @@ def _common(p: argparse.ArgumentParser, count: str) -> None:
     p.add_argument("--resume", action="store_true", help="continue the study in DIR")
 
 
+CHEST_CT = "chest-ct"
+"""``experiment lung --scene chest-ct``: the shipped real-CT scene (scenes/chest_ct.py)."""
+
+
+def _materialised_chest_ct(args: argparse.Namespace) -> str:
+    """The shipped chest-CT scene, materialised in ``DIR/chest_ct`` with its segmentation (after
+    the checks that would refuse the study, so a refused study writes nothing)."""
+    import math
+
+    from ..experiments import STUDY
+    from ..scenes.chest_ct import materialise
+
+    out = Path(args.out)
+    if args.runs < 1:
+        raise InputError("--runs", "", f"must be >= 1, got {args.runs}")
+    if not (math.isfinite(args.time) and args.time > 0):
+        raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
+    if (out / STUDY).exists() and not args.resume:
+        raise InputError(str(out), "", "a study exists here; pass --resume to continue it")
+    return str(materialise(out / "chest_ct"))
+
+
 def default_lung_scene() -> str:
     """The shipped lung phantom scene."""
     return str(files("needle_ompl.scenes") / "lung_phantom" / "scene.yaml")
@@ -50,7 +72,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sc.add_argument("scene", metavar="SCENE.yaml")
     _common(sc, "--runs")
     lu = sub.add_parser("lung", help="the lung-biopsy study on the shipped phantom (or --scene)")
-    lu.add_argument("--scene", default=None, metavar="SCENE.yaml")
+    lu.add_argument("--scene", default=None, metavar="SCENE.yaml",
+                    help=f"scene file (default: the lung phantom); {CHEST_CT!r}: the shipped chest-CT scene, "
+                    "its segmentation derived from slicerio's data into DIR/chest_ct/")
     _common(lu, "--runs")
     rp = sub.add_parser("report", help="rewrite summary.json and the figures from DIR's results")
     rp.add_argument("dir", metavar="DIR")
@@ -68,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
                       protocol=protocol_from_args(args).changes())
     else:
         scene = args.scene if args.study == "scene" else (args.scene or default_lung_scene())
+        if args.study == "lung" and args.scene == CHEST_CT:
+            scene = _materialised_chest_ct(args)
         if not Path(scene).is_file():
             raise InputError(scene, "", "scene file not found")
         study = Study("scene", args.runs, args.time, args.seed, args.planner, args.epsilon,

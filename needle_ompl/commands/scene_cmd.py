@@ -55,6 +55,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     lp.add_argument("--seed", type=int, required=True)
     lp.add_argument("--out", required=True, metavar="DIR")
     lp.set_defaults(emit=_lung_phantom)
+    ve = sub.add_parser("vessels", help="lung vessels from a CT (HU threshold inside the lungs) added to a "
+                        "Slicer segmentation as a new segment")
+    ve.add_argument("ct", metavar="CT", help="the CT in HU (.nrrd, .nhdr, .nii, .nii.gz or a DICOM series "
+                    "folder) on the segmentation's grid")
+    ve.add_argument("--segmentation", required=True, metavar="SEG.seg.nrrd",
+                    help="3D Slicer segmentation holding the lungs")
+    ve.add_argument("--lungs", required=True, metavar="NAME_OR_LABEL,...",
+                    help="the lung structures (\"right lung,left lung\"); each is eroded by one voxel")
+    ve.add_argument("--threshold", type=float, default=None, metavar="HU",
+                    help="vessel voxels are above this (default -400: between aerated lung, -900..-500, "
+                    "and blood, +40)")
+    ve.add_argument("--min-voxels", type=int, default=None, metavar="N",
+                    help="drop 26-connected components with fewer voxels (default 3)")
+    ve.add_argument("--name", default="vessels", help="name of the new segment (default vessels)")
+    ve.add_argument("--out", required=True, metavar="OUT.seg.nrrd",
+                    help="every input segment plus the vessels in a layer of their own")
+    ve.set_defaults(emit=_vessels)
+    cc = sub.add_parser("chest-ct", help="the lung-biopsy scene on slicerio's chest CT: "
+                        "DIR/chest_ct.seg.nrrd (with derived vessels) + DIR/lung_biopsy.yaml")
+    cc.add_argument("--out", required=True, metavar="DIR")
+    cc.set_defaults(emit=_chest_ct)
 
 
 def _random_spheres(args: argparse.Namespace) -> scene_mod.Scene:
@@ -169,6 +190,31 @@ def _lung_phantom(args: argparse.Namespace) -> int:
         raise InputError("--out", "", f"directory {out} does not exist")
     path = write_phantom(args.seed, out)
     print(f"wrote {path} and {path.parent / 'lung_phantom.nii.gz'}")
+    return 0
+
+
+def _vessels(args: argparse.Namespace) -> int:
+    from ..anatomy.vessels import DEFAULT_MIN_VOXELS, DEFAULT_THRESHOLD, add_vessels
+
+    threshold = DEFAULT_THRESHOLD if args.threshold is None else args.threshold
+    min_voxels = DEFAULT_MIN_VOXELS if args.min_voxels is None else args.min_voxels
+    if not args.name.strip():
+        raise InputError("--name", "", "must not be empty")
+    result = add_vessels(args.ct, args.segmentation, _names("--lungs", args.lungs), args.out,
+                         threshold, min_voxels, args.name.strip())
+    print(f"wrote {result.path}: {args.name.strip()!r} ({result.voxels} voxels in {result.components} "
+          f"components, HU > {threshold:g}, >= {min_voxels} voxels) in layer {result.layer}")
+    return 0
+
+
+def _chest_ct(args: argparse.Namespace) -> int:
+    from ..scenes.chest_ct import SEG_NAME, write_chest_ct
+
+    out = Path(args.out)
+    if not out.is_dir():
+        raise InputError("--out", "", f"directory {out} does not exist")
+    path = write_chest_ct(out)
+    print(f"wrote {path} and {out / SEG_NAME}")
     return 0
 
 
