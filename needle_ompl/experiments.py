@@ -72,7 +72,8 @@ def check_study(study: Study) -> None:
     if study.kind not in ("spheres", "scene"):
         raise InputError("study", "kind", f"unknown study kind {study.kind!r}")
     if study.envs < 1:
-        raise InputError("--envs", "", f"must be >= 1, got {study.envs}")
+        flag = "--envs" if study.kind == "spheres" else "--runs"
+        raise InputError(flag, "", f"must be >= 1, got {study.envs}")
     if not (math.isfinite(study.time) and study.time > 0):
         raise InputError("--time", "", f"must be a positive number of seconds, got {study.time}")
     if study.kind == "scene":

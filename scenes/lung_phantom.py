@@ -1,14 +1,14 @@
-"""A seeded, anatomically scaled right-hemithorax phantom as a label map plus a scene file.
+"""A seeded, anatomically scaled left-hemithorax phantom as a label map plus a scene file.
 
 World frame RAS mm (as :mod:`needle_ompl.anatomy.label_map`). The chest is an elliptic
-cylinder (half-axes 160 mm left-right, 110 mm antero-posterior); the label map covers its right
-half. Labels (:data:`LABELS`):
+cylinder (half-axes 160 mm left-right, 110 mm antero-posterior); the label map covers its left
+half (x < 0: RAS +x is the patient's right). Labels (:data:`LABELS`):
 
 - 1 body wall and other soft tissue: skin to 15 mm deep, and everything in the body not below;
 - 2 ribs: 8 mm (radial) x 11 mm (cranio-caudal) bars in the wall, 25 mm apart (14 mm gaps);
 - 3 lung parenchyma: an ellipsoid (half-axes 62, 92, 115 mm) inside the wall, lateral to the
   mediastinum;
-- 4 airways: trachea 18 mm across, then the right main bronchus and a bifurcating tree whose
+- 4 airways: trachea 18 mm across, then the left main bronchus and a bifurcating tree whose
   diameters shrink by 0.79 per generation and whose branch lengths are ~3 diameters
   (+-20 %), branching 25-40 deg off the parent, down to generation 8 (~2.7 mm);
 - 5 pulmonary arteries (root 20 mm, same rules), 6 pulmonary veins (two roots of 14 mm);
@@ -193,7 +193,7 @@ def lung_phantom(seed: int) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     high = np.minimum(np.maximum(insertion, c) + 40.0, world_box(affine)[1])
     scene = {
         "format": "needle-ompl/scene", "version": 1, "name": f"lung-phantom-{seed}",
-        "description": f"procedural right-lung phantom, seed {seed} (scenes/lung_phantom.py)",
+        "description": f"procedural left-lung phantom, seed {seed} (scenes/lung_phantom.py)",
         "needle": dict(NEEDLE),
         "insertion": {"position": [round(float(v), 4) for v in insertion], "tolerance": 0.5},
         "target": {"position": [round(float(v), 4) for v in c],

@@ -1,7 +1,7 @@
 format: needle-ompl/scene
 version: 1
 name: lung-phantom-1
-description: procedural right-lung phantom, seed 1 (scenes/lung_phantom.py)
+description: procedural left-lung phantom, seed 1 (scenes/lung_phantom.py)
 needle: {kappa_max: 0.02, diameter: 1.0, clearance: 1.0, max_length: 250.0}
 insertion:
   position: [-122.5671, -70.7066, 62.5]
