@@ -28,7 +28,9 @@ act as sheets under 1 mm thick, and plans crossed rib voxels. Splitting each vox
 along z (nearest neighbour: the same voxel boxes, the same anatomy) gives a 3.05 x 3.05 x 3.33 mm
 grid on which c = 1.67 mm and the field's zero level lies within 0.2 mm of the voxel faces away
 from their edges (the trilinear field still rounds a voxel's edges and corners, by up to about
-1.5 mm).
+1.5 mm). A scene's segmentation obstacle refines such grids itself
+(:mod:`needle_ompl.anatomy.refine`); the file is written split so that the scene's own checks
+here (patch column, reference arc), Slicer and the scene see one and the same 3.33-mm grid.
 
 **The choices.**
 

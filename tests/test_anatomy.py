@@ -345,3 +345,27 @@ def test_a_dicom_folder_is_told_apart_by_content(inputs, tmp_path):
     assert r.returncode == 0, r.stderr
     obj = yaml.safe_load(out.read_text())
     assert np.linalg.norm(np.array(obj["target"]["position"]) - CENTRES["nodule"]) <= VOXEL
+
+
+def test_thin_structures_on_thick_slices_keep_their_voxel_boxes(tmp_path):
+    """A bar one voxel across on 0.8 x 0.8 x 5 mm slices: every point of its voxel boxes, up to
+    +-2 mm from the slice centre along the thick axis, is in collision (the box distance to it
+    is 0), and free space 1.5 mm beyond the faces is seen as free; checked against the exact
+    distance to the voxel boxes."""
+    shape, spacing = (40, 40, 9), np.array([0.8, 0.8, 5.0])
+    A = np.diag([*spacing, 1.0])
+    lab = np.zeros(shape, np.uint8)
+    lab[20, 5:35, 4] = 1  # 0.8 mm wide, 24 mm long, one 5-mm slice
+    write_nifti(tmp_path / "bar.nii.gz", lab, A)
+    ob = SegmentationObstacle("bar.nii.gz", tmp_path / "bar.nii.gz", [1], cache_dir=tmp_path)
+    rng = np.random.default_rng(0)
+    lo = np.array([20 * 0.8 - 0.4, 5 * 0.8 - 0.4, 4 * 5.0 - 2.5])
+    hi = np.array([20 * 0.8 + 0.4, 34 * 0.8 + 0.4, 4 * 5.0 + 2.5])
+    pts = rng.uniform(lo - 4.0, hi + 4.0, (20000, 3))
+    box_distance = np.linalg.norm(np.maximum(np.maximum(lo - pts, pts - hi), 0.0), axis=1)
+    d = ob.clearance(pts)
+    inner = np.all((pts > lo + [0.1, 1.0, 0.5]) & (pts < hi - [0.1, 1.0, 0.5]), axis=1)
+    assert inner.sum() > 30 and (d[inner] <= 0.0).all()  # the whole slab, not a sheet
+    far = box_distance > 1.5
+    assert (d[far] > 0.0).all()
+    assert np.abs(d - box_distance)[(box_distance > 0.5) & (box_distance < 3.0)].max() <= 0.8

@@ -18,7 +18,9 @@ lies in) before it is checked. The obstacle then reads its voxels inside that bo
 reach box, so the field equals the whole image's wherever the distance to the nearest obstacle
 (or, inside, to free space) is at most ``GROWTH``, and is at least ``GROWTH`` elsewhere: every
 collision a plan can meet is seen exactly. Outside the box the field extends as described in
-:mod:`.distance_field` (points there are on no plan). A ``which`` volume on the same box holds,
+:mod:`.distance_field` (points there are on no plan); on thick-slice grids the field is computed
+on sub-voxels (:mod:`.refine`) so thin structures keep their voxels' extent. A ``which`` volume
+on the same box holds,
 per voxel, 1 + the index of the obstacle structure it belongs to (0: none), for drawing each
 structure in its colour and for inside tests.
 
@@ -42,6 +44,7 @@ from .catalogue import open_segmentation
 from .crop import Reach, box_affine, grow, index_box
 from .distance_field import DistanceFieldWorld, max_differences, signed_distance
 from .field_cache import FieldCache
+from .refine import ANISOTROPY, refine, refined_affine, refinement
 from .structures import Box, Segmentation, Structure
 
 REPRESENTATIONS = ("distance_field", "mesh")
@@ -99,12 +102,13 @@ class SegmentationObstacle(WorldObstacle):
         return box
 
     def volumes(self) -> dict[str, Any]:
-        """``sdf`` (float32, mm), ``which`` (uint8) and ``affine`` of the box (cached)."""
+        """``which`` (uint8) and ``affine`` of the box, ``sdf`` (float32, mm) and its
+        ``sdf_affine`` (the box, refined on thick-slice grids: :mod:`.refine`), cached."""
         if self._volumes is None:
             box = self.box()
             key = {"field": self.segmentation.content, "structures": _key(self.structures),
                    "shape": list(self.segmentation.shape), "affine": _rounded(self.segmentation.affine),
-                   "box": [[s.start, s.stop] for s in box], "growth": GROWTH}
+                   "box": [[s.start, s.stop] for s in box], "growth": GROWTH, "refine": ANISOTROPY}
             hit = self.cache.load(key)
             if hit is None:
                 arrays = self._build(box)
@@ -133,12 +137,15 @@ class SegmentationObstacle(WorldObstacle):
             del data, part
         inner = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
         mask = which > 0
+        f = refinement(spacing, mask.shape)
+        fine = tuple(slice(s.start * n, s.stop * n) for s, n in zip(inner, f, strict=True))
         if mask.any() and not mask.all():
-            sdf = signed_distance(mask, spacing)[inner]
+            sdf = signed_distance(refine(mask, f), spacing / f)[fine]
         else:  # no boundary within GROWTH of the box
-            sdf = np.full(which[inner].shape, -GROWTH if mask.all() else GROWTH, np.float32)
+            sdf = np.full(tuple(f * which[inner].shape), -GROWTH if mask.all() else GROWTH, np.float32)
         sdf = np.ascontiguousarray(sdf, np.float32)
-        return {"sdf": sdf, "which": np.ascontiguousarray(which[inner]), "diffs": max_differences(sdf)}
+        return {"sdf": sdf, "which": np.ascontiguousarray(which[inner]), "diffs": max_differences(sdf),
+                "sdf_affine": refined_affine(box_affine(seg.affine, box), f)}
 
     # -- obstacle interface -----------------------------------------------------------------
 
@@ -202,7 +209,7 @@ def _world(ob: SegmentationObstacle, v: dict[str, Any]) -> CollisionWorld:
         if not mask.any():
             return _empty_world(v)
         return MeshWorld(*surface_mesh(mask, v["affine"]), ob.contains)
-    return DistanceFieldWorld(v["sdf"], v["affine"], v["diffs"])
+    return DistanceFieldWorld(v["sdf"], v["sdf_affine"], v["diffs"])
 
 
 def _empty_world(v: dict[str, Any]) -> CollisionWorld:
