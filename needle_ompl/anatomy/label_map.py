@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
@@ -112,44 +113,60 @@ def _read_cached(path: str, mtime_ns: int) -> LabelMap:  # noqa: ARG001 (cache k
     return LabelMap(data, affine, path)
 
 
-def read_nifti(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """(voxels as stored, RAS affine) of a NIfTI file (its best affine; InputError otherwise)."""
+def nifti_proxy(path: str, source: str | None = None) -> tuple[Any, np.ndarray]:
+    """(nibabel's array proxy, whose voxels are read when it is sliced, RAS affine) of a NIfTI
+    file: its best affine, sform if its code > 0 else qform. InputError naming ``source``
+    (default: the path) otherwise."""
     import nibabel as nib
 
+    source = path if source is None else source
     try:
         img = nib.load(path)
     except Exception as exc:  # nibabel raises many types for a corrupt file
-        raise InputError(path, "", f"cannot read NIfTI: {exc}") from None
+        raise InputError(source, "", f"cannot read NIfTI: {exc}") from None
     header = img.header
     if int(header["sform_code"]) <= 0 and int(header["qform_code"]) <= 0:
-        raise InputError(path, "sform_code", "neither sform nor qform is set: no world frame")
+        raise InputError(source, "sform_code", "neither sform nor qform is set: no world frame")
+    return img.dataobj, np.asarray(img.affine, float)
+
+
+def read_nifti(path: str, source: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(voxels as stored, RAS affine) of a NIfTI file (:func:`nifti_proxy`, read whole)."""
+    proxy, affine = nifti_proxy(path, source)
     try:
-        data = np.asanyarray(img.dataobj)
+        data = np.asanyarray(proxy)
     except Exception as exc:  # a truncated or corrupt (gzip) stream fails only here
-        raise InputError(path, "data", f"cannot read the voxels (truncated or corrupt?): {exc}") from None
-    return data, np.asarray(img.affine, float)
+        raise InputError(path if source is None else source, "data",
+                         f"cannot read the voxels (truncated or corrupt?): {exc}") from None
+    return data, affine
 
 
-def read_nrrd(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """(voxels as stored, RAS affine) of an NRRD file in LPS, LAS or RAS (InputError otherwise)."""
+def read_nrrd(path: str, source: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(voxels as stored, RAS affine) of an NRRD file in LPS, LAS or RAS: ``space directions``
+    (one row per axis) and ``space origin`` mapped to RAS. InputError naming ``source`` (default:
+    the path) otherwise."""
     import nrrd
 
+    source = path if source is None else source
     try:
         data, header = nrrd.read(path)
     except Exception as exc:  # pynrrd raises NRRDError, ValueError, OSError ...
-        raise InputError(path, "", f"cannot read NRRD: {exc}") from None
+        raise InputError(source, "", f"cannot read NRRD: {exc}") from None
     if "space" not in header:
-        raise InputError(path, "space", "missing: the file names no patient frame")
+        raise InputError(source, "space", "missing: the file names no patient frame")
     space = str(header["space"]).lower()
     if space not in _NRRD_TO_RAS:
-        raise InputError(path, "space", f"unsupported {header['space']!r} (use LPS, LAS or RAS)")
-    if "space directions" not in header:
-        raise InputError(path, "space directions", "missing")
-    dirs = np.asarray(header["space directions"], float)
+        raise InputError(source, "space", f"unsupported {header['space']!r} (use LPS, LAS or RAS)")
+    try:
+        dirs = np.asarray(header["space directions"], float)
+    except KeyError:
+        raise InputError(source, "space directions", "missing") from None
+    except (TypeError, ValueError):
+        raise InputError(source, "space directions", "not numbers") from None
     if dirs.shape != (3, 3) or not np.all(np.isfinite(dirs)):
-        raise InputError(path, "space directions", "expected three finite 3-vectors (a 3-D label map)")
+        raise InputError(source, "space directions", "expected a 3-D image (three finite 3-vectors)")
     if abs(np.linalg.det(dirs)) < 1e-12:
-        raise InputError(path, "space directions", "not invertible")
+        raise InputError(source, "space directions", "not invertible")
     origin = np.asarray(header.get("space origin", np.zeros(3)), float)
     affine = np.eye(4)
     affine[:3, :3] = dirs.T

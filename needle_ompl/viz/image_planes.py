@@ -1,8 +1,8 @@
 """Grey-value images (CT, MR) for display: three orthogonal slices through a point.
 
 :func:`read_image` reads a NIfTI (``.nii``, ``.nii.gz``) or NRRD (``.nrrd``, ``.nhdr``) image
-of any numeric voxel type in the project's image world frame, RAS millimetres, as the label-map
-import does (:mod:`needle_ompl.anatomy.label_map`): NIfTI's best affine; NRRD's
+of any numeric voxel type in the project's image world frame, RAS millimetres, through the
+label-map import's readers (:mod:`needle_ompl.anatomy.label_map`): NIfTI's best affine; NRRD's
 ``space directions`` and ``space origin`` mapped by RAS = diag(-1, -1, 1) LPS (diag(-1, 1, 1)
 for LAS). The affine takes a voxel *centre* index (i, j, k) to RAS mm.
 
@@ -24,17 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from ..anatomy.label_map import nifti_proxy, read_nrrd
 from ..errors import InputError
 
 CT_WINDOW = (-1000.0, 400.0)
 """Grey window (HU) for CT: air black, soft tissue grey, bone white."""
 PLANE_NAMES = ("sagittal", "coronal", "axial")
 """A plane is named by the RAS axis closest to its normal (x, y, z)."""
-_SPACES = {
-    "left-posterior-superior": (-1.0, -1.0, 1.0), "lps": (-1.0, -1.0, 1.0),
-    "left-anterior-superior": (-1.0, 1.0, 1.0), "las": (-1.0, 1.0, 1.0),
-    "right-anterior-superior": (1.0, 1.0, 1.0), "ras": (1.0, 1.0, 1.0),
-}
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,9 +87,9 @@ def read_image(path: str | Path, field: str = "--image") -> Image:
         raise InputError(source, "", "no such file")
     name = p.name.lower()
     if name.endswith((".nii", ".nii.gz")):
-        data, affine = _nifti(p, source)
+        data, affine = nifti_proxy(str(p), source)  # sliced on demand: three planes, not the CT
     elif name.endswith((".nrrd", ".nhdr")):
-        data, affine = _nrrd(p, source)
+        data, affine = read_nrrd(str(p), source)
     else:
         raise InputError(source, "", "unknown image format (expected .nii, .nii.gz, .nrrd or .nhdr)")
     shape = tuple(data.shape)
@@ -106,46 +102,6 @@ def read_image(path: str | Path, field: str = "--image") -> Image:
     if not np.all(np.isfinite(affine)) or abs(np.linalg.det(affine[:3, :3])) < 1e-12:
         raise InputError(source, "affine", "voxel-to-world transform is singular or not finite")
     return Image(data, affine, str(p))
-
-
-def _nifti(path: Path, source: str) -> tuple[Any, np.ndarray]:
-    import nibabel as nib
-
-    try:
-        img = nib.load(str(path))
-        if int(img.header["sform_code"]) <= 0 and int(img.header["qform_code"]) <= 0:
-            raise InputError(source, "sform_code", "neither sform nor qform is set: no world frame")
-        data = img.dataobj
-    except InputError:
-        raise
-    except Exception as exc:  # nibabel raises many types for a corrupt or truncated file
-        raise InputError(source, "", f"cannot read NIfTI: {exc}") from None
-    return data, np.asarray(img.affine, float)
-
-
-def _nrrd(path: Path, source: str) -> tuple[np.ndarray, np.ndarray]:
-    import nrrd
-
-    try:
-        data, header = nrrd.read(str(path))
-    except Exception as exc:  # pynrrd raises NRRDError, ValueError, OSError ...
-        raise InputError(source, "", f"cannot read NRRD: {exc}") from None
-    if np.ndim(data) != 3:
-        raise InputError(source, "data", f"expected a 3-D image, got shape {np.shape(data)}")
-    space = str(header.get("space", "")).lower()
-    if space not in _SPACES:
-        raise InputError(source, "space", f"unsupported or missing {header.get('space')!r} "
-                         "(use LPS, LAS or RAS)")
-    try:
-        dirs = np.asarray(header["space directions"], float)
-    except (KeyError, TypeError, ValueError):
-        raise InputError(source, "space directions", "missing or not numbers") from None
-    if dirs.shape != (3, 3):
-        raise InputError(source, "space directions", "expected three 3-vectors (a 3-D image)")
-    affine = np.eye(4)
-    affine[:3, :3] = dirs.T
-    affine[:3, 3] = np.asarray(header.get("space origin", np.zeros(3)), float)
-    return np.asarray(data), np.diag([*_SPACES[space], 1.0]) @ affine
 
 
 def default_window(image: Image) -> tuple[float, float]:
