@@ -32,18 +32,21 @@ def open_segmentation(path: Path, label_names: Path | None, cache: FieldCache) -
                                      None if s["colour"] is None else tuple(s["colour"]))
                            for s in meta["structures"])
         return Segmentation(str(path), np.array(meta["affine"], float), tuple(meta["shape"]),
-                            structures, functools.partial(_read_layer, path, label_names),
+                            structures, functools.partial(_read_layer, path, label_names, content),
                             meta["kind"], content)
-    seg = read_segmentation(path, label_names)
+    seg = _reader(path, label_names, content)
     cache.store(key, {}, {"affine": seg.affine.tolist(), "shape": list(seg.shape), "kind": seg.kind,
                           "structures": [dataclasses.asdict(s) for s in seg.structures]})
-    return dataclasses.replace(seg, content=content)
+    return seg
 
 
-def _read_layer(path: Path, label_names: Path | None, index: int, box: Box | None) -> np.ndarray:
-    return _reader(path, label_names).layer(index, box)
+def _read_layer(path: Path, label_names: Path | None, content: str, index: int, box: Box | None
+                ) -> np.ndarray:
+    return _reader(path, label_names, content).layer(index, box)
 
 
 @functools.lru_cache(maxsize=2)
-def _reader(path: Path, label_names: Path | None) -> Segmentation:
-    return read_segmentation(path, label_names)
+def _reader(path: Path, label_names: Path | None, content: str) -> Segmentation:
+    """The segmentation read from its files, once per content in a process (a command that
+    opens it twice, as ``scene from-segmentation`` does, reads it once)."""
+    return dataclasses.replace(read_segmentation(path, label_names), content=content)

@@ -1,4 +1,4 @@
-"""Where a needle of a scene can be, as an index box of an image grid.
+"""Where a needle of a scene can be: the world box every point of a plan lies in.
 
 Every point x of a plan's needle lies on the shaft from its base b to its tip at the target t,
 a curve of length <= L = ``max_length``; the base lies within R of the insertion site c (R: the
@@ -12,8 +12,7 @@ b = sqrt(a^2 - |t - c|^2 / 4)). :class:`Reach` is that ellipsoid's axis-aligned 
 (half-extent sqrt(a^2 u_k^2 + b^2 (1 - u_k^2)) along world axis k, u the unit focal axis),
 cut to the scene's bounds and grown by ``margin`` (the tube radius, the checks' safety margin
 and a few voxels, so that every obstacle voxel a tube check can touch is inside).
-:func:`index_box` turns a world box into the index box of a grid that covers it (any affine:
-its eight corners are mapped, then rounded outward).
+:func:`.grid.index_box` turns that world box into the index box of a grid that covers it.
 """
 
 from __future__ import annotations
@@ -22,8 +21,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from .structures import Box
 
 
 @dataclass(frozen=True)
@@ -51,39 +48,3 @@ class Reach:
         low = np.maximum(mid - half, self.bounds_low) - self.margin
         high = np.minimum(mid + half, self.bounds_high) + self.margin
         return low, high
-
-    def key(self) -> list[float]:
-        """The numbers the box depends on (for cache keys)."""
-        return [round(float(v), 6) for v in (*self.target, *self.insertion, self.base_radius,
-                                            self.max_length, *self.bounds_low, *self.bounds_high,
-                                            self.margin)]
-
-
-def index_box(affine: np.ndarray, shape: tuple[int, int, int], low: np.ndarray, high: np.ndarray,
-              pad: int = 0) -> Box | None:
-    """Index slices of the voxels of a grid whose centres can lie in the world box [low, high]
-    (plus ``pad`` voxels each side), clipped to the grid; None when they miss it."""
-    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
-                        for z in (low[2], high[2])], float)
-    inv = np.linalg.inv(np.asarray(affine, float))
-    idx = corners @ inv[:3, :3].T + inv[:3, 3]
-    lo = np.floor(idx.min(axis=0)).astype(int) - pad
-    hi = np.ceil(idx.max(axis=0)).astype(int) + 1 + pad
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, np.array(shape))
-    if np.any(hi <= lo):
-        return None
-    return tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))  # type: ignore[return-value]
-
-
-def grow(box: Box, shape: tuple[int, int, int], voxels: np.ndarray) -> Box:
-    """``box`` grown by ``voxels`` (per axis) each side, clipped to the grid."""
-    return tuple(slice(max(0, s.start - int(math.ceil(v))), min(n, s.stop + int(math.ceil(v))))
-                 for s, n, v in zip(box, shape, voxels, strict=True))  # type: ignore[return-value]
-
-
-def box_affine(affine: np.ndarray, box: Box) -> np.ndarray:
-    """The affine of the sub-grid ``box`` (its voxel (0, 0, 0) is the box's first voxel)."""
-    out = np.array(affine, float)
-    out[:3, 3] = affine[:3, :3] @ np.array([s.start for s in box], float) + affine[:3, 3]
-    return out

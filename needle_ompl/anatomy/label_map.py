@@ -29,6 +29,7 @@ import numba
 import numpy as np
 
 from ..errors import InputError
+from .grid import grid_bounds, voxel_lookup
 
 _NRRD_TO_RAS = {
     "left-posterior-superior": (-1.0, -1.0, 1.0), "lps": (-1.0, -1.0, 1.0),
@@ -50,18 +51,9 @@ class LabelMap:
         """Voxel size (mm) along each index axis."""
         return np.linalg.norm(self.affine[:3, :3], axis=0)
 
-    def world_to_index(self, points: np.ndarray) -> np.ndarray:
-        """Continuous index coordinates (m, 3) of world points (m, 3)."""
-        inv = np.linalg.inv(self.affine)
-        return np.asarray(points, float).reshape(-1, 3) @ inv[:3, :3].T + inv[:3, 3]
-
     def labels_at(self, points: np.ndarray) -> np.ndarray:
         """Label of the nearest voxel of each point; -1 outside the grid."""
-        idx = np.rint(self.world_to_index(points)).astype(np.int64)
-        ok = np.all((idx >= 0) & (idx < np.array(self.data.shape)), axis=1)
-        out = np.full(idx.shape[0], -1, np.int64)
-        out[ok] = self.data[idx[ok, 0], idx[ok, 1], idx[ok, 2]]
-        return out
+        return voxel_lookup(self.data, self.affine, points, -1)
 
     def present_labels(self) -> list[int]:
         """The label values that occur, ascending (one pass, no copy for 8- and 16-bit maps)."""
@@ -72,11 +64,7 @@ class LabelMap:
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World box (low, high) holding every voxel (centres +- half a voxel)."""
-        corners = np.array([[i, j, k] for i in (-0.5, self.data.shape[0] - 0.5)
-                             for j in (-0.5, self.data.shape[1] - 0.5)
-                             for k in (-0.5, self.data.shape[2] - 0.5)])
-        world = corners @ self.affine[:3, :3].T + self.affine[:3, 3]
-        return world.min(axis=0), world.max(axis=0)
+        return grid_bounds(self.affine, self.data.shape)
 
 
 def read_label_map(path: str | Path) -> LabelMap:

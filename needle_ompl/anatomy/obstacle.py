@@ -41,11 +41,12 @@ from ..collision import CollisionWorld, WorldObstacle
 from ..errors import InputError
 from ..obstacles import Obstacle, register_obstacle_type
 from .catalogue import open_segmentation
-from .crop import Reach, box_affine, grow, index_box
+from .crop import Reach
 from .distance_field import DistanceFieldWorld, max_differences, signed_distance
 from .field_cache import FieldCache
+from .grid import Box, box_affine, grow, index_box, voxel_lookup
 from .refine import ANISOTROPY, refine, refined_affine, refinement
-from .structures import Box, Segmentation, Structure
+from .structures import Segmentation, Structure
 
 REPRESENTATIONS = ("distance_field", "mesh")
 DEFAULT_REPRESENTATION = "distance_field"
@@ -214,16 +215,6 @@ def _world(ob: SegmentationObstacle, v: dict[str, Any]) -> CollisionWorld:
 
 def _empty_world(v: dict[str, Any]) -> CollisionWorld:
     return DistanceFieldWorld(np.full((2, 2, 2), GROWTH, np.float32), v["affine"])
-
-
-def voxel_lookup(volume: np.ndarray, affine: np.ndarray, points: np.ndarray, outside: int) -> np.ndarray:
-    """``volume`` at the nearest voxel of each world point (m, 3); ``outside`` off the grid."""
-    inv = np.linalg.inv(affine)
-    idx = np.rint(np.asarray(points, float).reshape(-1, 3) @ inv[:3, :3].T + inv[:3, 3]).astype(np.int64)
-    ok = np.all((idx >= 0) & (idx < np.array(volume.shape)), axis=1)
-    out = np.full(idx.shape[0], outside, np.int64)
-    out[ok] = volume[idx[ok, 0], idx[ok, 1], idx[ok, 2]]
-    return out
 
 
 def _key(structures: Sequence[Structure]) -> list[list[Any]]:

@@ -24,9 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-
-Box = tuple[slice, slice, slice]
-"""An index box of the grid (three slices)."""
+from .grid import Box, grid_bounds
 
 
 @dataclass(frozen=True)
@@ -100,10 +98,7 @@ class Segmentation:
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World box (low, high) holding every voxel (centres +- half a voxel)."""
-        corners = np.array([[i, j, k] for i in (-0.5, self.shape[0] - 0.5)
-                            for j in (-0.5, self.shape[1] - 0.5) for k in (-0.5, self.shape[2] - 0.5)])
-        world = corners @ self.affine[:3, :3].T + self.affine[:3, 3]
-        return world.min(axis=0), world.max(axis=0)
+        return grid_bounds(self.affine, self.shape)
 
     @property
     def spacing(self) -> np.ndarray:

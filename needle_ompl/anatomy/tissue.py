@@ -22,7 +22,8 @@ import numpy as np
 from ..errors import InputError
 from ..obstacles import Obstacle
 from ..validate import mapping, no_unknown_keys, number, require
-from .obstacle import SegmentationObstacle, label_list, voxel_lookup
+from .grid import voxel_lookup
+from .obstacle import SegmentationObstacle, label_list
 
 
 def _segmentation_of(obstacles: Sequence[Obstacle]) -> SegmentationObstacle | None:
