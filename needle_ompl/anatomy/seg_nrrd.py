@@ -20,13 +20,22 @@ LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 def read_seg_nrrd(path: str | Path) -> Segmentation:
     """The segments of a ``.seg.nrrd`` as structures (InputError naming the file otherwise)."""
+    return segmentation_of(read_raw(path), path)
+
+
+def read_raw(path: str | Path) -> dict:
+    """slicerio's own form of a ``.seg.nrrd`` (InputError naming the file if unreadable)."""
     import slicerio
 
-    path = Path(path)
     try:
-        seg = slicerio.read_segmentation(str(path))
+        return slicerio.read_segmentation(str(path))
     except Exception as exc:  # slicerio and pynrrd raise many types for a corrupt file
         raise InputError(str(path), "", f"cannot read the Slicer segmentation: {exc}") from None
+
+
+def segmentation_of(seg: dict, path: str | Path) -> Segmentation:
+    """The checked structures and grid of slicerio's form ``seg`` of the file ``path``."""
+    path = Path(path)
     segments = seg.get("segments") or []
     if not segments:
         raise InputError(str(path), "segments", "the segmentation has no segments")

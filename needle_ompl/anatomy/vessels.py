@@ -150,7 +150,7 @@ def add_vessels(ct: str | Path, segmentation: str | Path, lungs: Sequence[str | 
     import slicerio
     from scipy import ndimage
 
-    from .seg_nrrd import read_seg_nrrd
+    from .seg_nrrd import read_raw, segmentation_of
 
     ct, segmentation, out = Path(ct), Path(segmentation), Path(out)
     if not segmentation.name.lower().endswith(".seg.nrrd"):
@@ -163,7 +163,8 @@ def add_vessels(ct: str | Path, segmentation: str | Path, lungs: Sequence[str | 
         raise InputError("--threshold", "", f"must be a finite HU value, got {threshold}")
     if min_voxels < 1:
         raise InputError("--min-voxels", "", f"must be >= 1, got {min_voxels}")
-    seg = read_seg_nrrd(segmentation)
+    raw = read_raw(segmentation)
+    seg = segmentation_of(raw, segmentation)
     structures = seg.find(list(lungs), "--lungs", "")
     if any(s.name == name for s in seg.structures):
         raise InputError(str(segmentation), "segments", f"already has a segment named {name!r}")
@@ -177,7 +178,6 @@ def add_vessels(ct: str | Path, segmentation: str | Path, lungs: Sequence[str | 
     mask = vessel_mask(hu, [seg.mask([s]) for s in structures], threshold, min_voxels)
     components = int(ndimage.label(mask, ndimage.generate_binary_structure(3, 3))[1])
 
-    raw = slicerio.read_segmentation(str(segmentation))
     voxels = np.asarray(raw["voxels"])
     layers = voxels[None] if voxels.ndim == 3 else voxels
     new = np.zeros((1, *layers.shape[1:]), layers.dtype)
