@@ -147,7 +147,7 @@ def main() -> None:
     print("lung phantom:")
     scene = scene_mod.load(PHANTOM)
     ob = scene.obstacles[0]
-    pw = worlds_of(ob.path, list(ob.labels))
+    pw = worlds_of(ob.path, [s.value for s in ob.structures])
     result["phantom"] = measure(pw, scene.bounds_low, scene.bounds_high, args.points, args.arcs)
     table("spheres: SphereWorld vs segmentation worlds on the same spheres", result["spheres"],
           result["spheres_agreement"])
