@@ -118,6 +118,24 @@ def world_for(obstacles: Sequence[Obstacle]) -> CollisionWorld:
     return ObstacleWorld(obstacles)
 
 
+@numba.njit(cache=True, inline="always")
+def arc_point(p, R, kappa, c, s, u):
+    """numba: the world point (x, y, z) at signed arc length u of the arc from (p, R) with
+    curvature kappa bending at angle phi (c = cos phi, s = sin phi): the offset
+    lat (c R_x + s R_y) + ax R_z, lat = (1 - cos(kappa u)) / kappa, ax = sin(kappa u) / kappa
+    (their series kappa u^2 / 2 and u when kappa |u| < 1e-9)."""
+    if kappa * abs(u) < 1e-9:
+        lat = kappa * u * u / 2.0
+        ax = u
+    else:
+        lat = (1.0 - math.cos(kappa * u)) / kappa
+        ax = math.sin(kappa * u) / kappa
+    x = p[0] + R[0, 0] * lat * c + R[0, 1] * lat * s + R[0, 2] * ax
+    y = p[1] + R[1, 0] * lat * c + R[1, 1] * lat * s + R[1, 2] * ax
+    z = p[2] + R[2, 0] * lat * c + R[2, 1] * lat * s + R[2, 2] * ax
+    return x, y, z
+
+
 @numba.njit(cache=True)
 def arc_clear_of_spheres(p, R, kappa, phi, length, radius, spacing, centers, radii):
     """numba: every sample of the arc keeps |x - c_k| - r_k > radius for all spheres."""
@@ -126,16 +144,7 @@ def arc_clear_of_spheres(p, R, kappa, phi, length, radius, spacing, centers, rad
     k = centers.shape[0]
     # only spheres that can reach the arc's bounding ball matter
     reach = abs(length) / 2.0 + radius
-    mid = 0.5 * length
-    if kappa * abs(length) < 1e-9:
-        lat = kappa * mid * mid / 2.0
-        ax = mid
-    else:
-        lat = (1.0 - math.cos(kappa * mid)) / kappa
-        ax = math.sin(kappa * mid) / kappa
-    mx = p[0] + R[0, 0] * lat * c + R[0, 1] * lat * s + R[0, 2] * ax
-    my = p[1] + R[1, 0] * lat * c + R[1, 1] * lat * s + R[1, 2] * ax
-    mz = p[2] + R[2, 0] * lat * c + R[2, 1] * lat * s + R[2, 2] * ax
+    mx, my, mz = arc_point(p, R, kappa, c, s, 0.5 * length)
     near = np.empty(k, np.int64)
     m = 0
     for j in range(k):
@@ -149,16 +158,7 @@ def arc_clear_of_spheres(p, R, kappa, phi, length, radius, spacing, centers, rad
     if m == 0:
         return True
     for i in range(count + 1):
-        u = length * i / count
-        if kappa * abs(u) < 1e-9:
-            lat = kappa * u * u / 2.0
-            ax = u
-        else:
-            lat = (1.0 - math.cos(kappa * u)) / kappa
-            ax = math.sin(kappa * u) / kappa
-        x = p[0] + R[0, 0] * lat * c + R[0, 1] * lat * s + R[0, 2] * ax
-        y = p[1] + R[1, 0] * lat * c + R[1, 1] * lat * s + R[1, 2] * ax
-        z = p[2] + R[2, 0] * lat * c + R[2, 1] * lat * s + R[2, 2] * ax
+        x, y, z = arc_point(p, R, kappa, c, s, length * i / count)
         for jj in range(m):
             j = near[jj]
             dx = x - centers[j, 0]

@@ -35,7 +35,7 @@ import os
 import numba
 import numpy as np
 
-from ..collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld
+from ..collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld, arc_point
 
 
 def signed_distance(mask: np.ndarray, spacing: np.ndarray) -> np.ndarray:
@@ -172,16 +172,7 @@ def _arc_free(p, R, kappa, phi, length, radius, spacing, lipschitz, sdf, inv_lin
     sign = 1.0 if length >= 0.0 else -1.0
     t = 0.0
     while True:
-        u = sign * t
-        if kappa * abs(u) < 1e-9:
-            lat = kappa * u * u / 2.0
-            ax = u
-        else:
-            lat = (1.0 - math.cos(kappa * u)) / kappa
-            ax = math.sin(kappa * u) / kappa
-        x = p[0] + R[0, 0] * lat * c + R[0, 1] * lat * s + R[0, 2] * ax
-        y = p[1] + R[1, 0] * lat * c + R[1, 1] * lat * s + R[1, 2] * ax
-        z = p[2] + R[2, 0] * lat * c + R[2, 1] * lat * s + R[2, 2] * ax
+        x, y, z = arc_point(p, R, kappa, c, s, sign * t)
         d = _value(sdf, inv_linear, inv_offset, linear, x, y, z)
         if not d > radius:
             return False
