@@ -68,14 +68,9 @@ class Study:
 
 
 def check_study(study: Study) -> None:
-    """Reject a study that cannot run (one-line InputError naming the option)."""
-    if study.kind not in ("spheres", "scene"):
-        raise InputError("study", "kind", f"unknown study kind {study.kind!r}")
-    if study.envs < 1:
-        flag = "--envs" if study.kind == "spheres" else "--runs"
-        raise InputError(flag, "", f"must be >= 1, got {study.envs}")
-    if not (math.isfinite(study.time) and study.time > 0):
-        raise InputError("--time", "", f"must be a positive number of seconds, got {study.time}")
+    """Reject a study that cannot run (one-line InputError naming the option): its options
+    (:func:`check_options`) and, for a scene study, its scene file."""
+    check_options(study)
     if study.kind == "scene":
         if study.scene is None:
             raise InputError("--scene", "", "a scene study needs a scene file")
@@ -85,6 +80,23 @@ def check_study(study: Study) -> None:
         # validate once, in the parent, which also builds the scene's cached fields (collision,
         # tissue) so that the workers memory-map them instead of each computing its own
         field_for(scene_mod.load(study.scene))
+
+
+def check_options(study: Study) -> None:
+    """Reject a study whose kind, number of scenes or runs, or time budget cannot run."""
+    if study.kind not in ("spheres", "scene"):
+        raise InputError("study", "kind", f"unknown study kind {study.kind!r}")
+    if study.envs < 1:
+        flag = "--envs" if study.kind == "spheres" else "--runs"
+        raise InputError(flag, "", f"must be >= 1, got {study.envs}")
+    if not (math.isfinite(study.time) and study.time > 0):
+        raise InputError("--time", "", f"must be a positive number of seconds, got {study.time}")
+
+
+def refuse_existing(folder: Path, resume: bool) -> None:
+    """A study already in ``folder`` continues only with ``--resume``."""
+    if (folder / STUDY).exists() and not resume:
+        raise InputError(str(folder), "", "a study exists here; pass --resume to continue it")
 
 
 def _scene_for(study: Study, index: int):
@@ -177,13 +189,12 @@ class ResultsFile:
 def prepare(study: Study, folder: Path, resume: bool) -> list[tuple[int, str]]:
     """Create or reopen the study folder; the jobs still to run."""
     check_study(study)
+    refuse_existing(folder, resume)
     folder.mkdir(parents=True, exist_ok=True)
     spec = folder / STUDY
     results = ResultsFile(folder)
     if spec.exists():
         old = json.loads(spec.read_text())
-        if not resume:
-            raise InputError(str(folder), "", "a study exists here; pass --resume to continue it")
         mine = study.to_dict()
         diff = [k for k in mine if old.get(k) != mine[k]]
         if diff:

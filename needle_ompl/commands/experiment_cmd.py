@@ -43,18 +43,12 @@ CHEST_CT = "chest-ct"
 def _materialised_chest_ct(args: argparse.Namespace) -> str:
     """The shipped chest-CT scene, materialised in ``DIR/chest_ct`` with its segmentation (after
     the checks that would refuse the study, so a refused study writes nothing)."""
-    import math
-
-    from ..experiments import STUDY
+    from ..experiments import Study, check_options, refuse_existing
     from ..scenes.chest_ct import materialise
 
     out = Path(args.out)
-    if args.runs < 1:
-        raise InputError("--runs", "", f"must be >= 1, got {args.runs}")
-    if not (math.isfinite(args.time) and args.time > 0):
-        raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
-    if (out / STUDY).exists() and not args.resume:
-        raise InputError(str(out), "", "a study exists here; pass --resume to continue it")
+    check_options(Study("scene", args.runs, args.time, args.seed, args.planner, args.epsilon))
+    refuse_existing(out, args.resume)
     return str(materialise(out / "chest_ct"))
 
 
