@@ -86,6 +86,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from needle_ompl.anatomy.deepest import deepest_in
 from needle_ompl.anatomy.distance_field import DistanceFieldWorld
 from needle_ompl.anatomy.seg_nrrd import read_seg_nrrd
 from needle_ompl.anatomy.structures import Segmentation
@@ -278,17 +279,12 @@ def _world_points(seg: Segmentation, idx: np.ndarray) -> np.ndarray:
 def deep_target(seg: Segmentation) -> tuple[np.ndarray, str, float]:
     """(world point, lung name, distance mm) of the lung voxel centre farthest from everything
     outside its lung and from every vessel voxel."""
-    import edt
-
     vessels = seg.mask(seg.find([VESSEL_NAME], seg.source, "segments"))
     best: tuple[float, np.ndarray, str] | None = None
     for name in LUNGS:
-        free = seg.mask(seg.find([name], seg.source, "segments")) & ~vessels
-        d = edt.edt(np.pad(free, 1).astype(np.uint8), anisotropy=tuple(float(s) for s in seg.spacing),
-                    black_border=False)[1:-1, 1:-1, 1:-1]
-        k = np.unravel_index(int(np.argmax(d)), d.shape)
-        if best is None or d[k] > best[0]:
-            best = (float(d[k]), _world_points(seg, np.array(k)), name)
+        hit = deepest_in(seg.mask(seg.find([name], seg.source, "segments")) & ~vessels, seg.affine)
+        if hit is not None and (best is None or hit[1] > best[0]):
+            best = (hit[1], hit[0], name)
     assert best is not None
     return best[1], best[2], best[0]
 

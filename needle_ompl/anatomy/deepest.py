@@ -19,16 +19,25 @@ from .structures import Segmentation, Structure
 
 def deepest_point(seg: Segmentation, structure: Structure, source: str) -> tuple[np.ndarray, float]:
     """(world point (3,) mm, its inside distance mm) of ``structure`` (InputError if empty)."""
+    hit = deepest_in(seg.mask([structure]), seg.affine)
+    if hit is None:
+        raise InputError(source, "", f"structure {structure.name!r} of {seg.source} has no voxels")
+    return hit
+
+
+def deepest_in(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """(world point (3,) mm, inside distance mm) of the voxel of a boolean ``mask`` on the grid
+    of ``affine`` deepest inside it (module docstring); None for an empty mask."""
     import edt
 
-    mask = seg.mask([structure])
     hit = np.argwhere(mask)
     if hit.size == 0:
-        raise InputError(source, "", f"structure {structure.name!r} of {seg.source} has no voxels")
+        return None
     lo, hi = hit.min(axis=0), hit.max(axis=0) + 1
     box = np.pad(mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], 1).astype(np.uint8)
-    d = edt.edt(box, anisotropy=tuple(float(v) for v in seg.spacing), black_border=False,
+    spacing = np.linalg.norm(np.asarray(affine, float)[:3, :3], axis=0)
+    d = edt.edt(box, anisotropy=tuple(float(v) for v in spacing), black_border=False,
                 parallel=os.cpu_count() or 1)
     k = np.unravel_index(int(np.argmax(d)), d.shape)
     idx = np.array(k, float) + lo - 1.0
-    return idx @ seg.affine[:3, :3].T + seg.affine[:3, 3], float(d[k])
+    return idx @ affine[:3, :3].T + affine[:3, 3], float(d[k])
