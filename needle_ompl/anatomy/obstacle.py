@@ -24,9 +24,10 @@ on the same box holds,
 per voxel, 1 + the index of the obstacle structure it belongs to (0: none), for drawing each
 structure in its colour and for inside tests.
 
-**Cache.** Field, ``which`` and the box are stored in the field cache next to the scene
-(:mod:`.field_cache`), keyed by the files' content hash, the structures, the grid, the box, the
-representation and ``GROWTH``; a second load of the same scene reads no voxels.
+**Cache.** The field (or, for ``mesh``, the surface) and ``which`` are stored in the field cache
+next to the scene (:mod:`.field_cache`), keyed by the files' content hash, the structures, the
+grid, the box, the representation and ``GROWTH``; a second load of the same scene reads no
+voxels and, for a mesh, runs no marching cubes.
 """
 
 from __future__ import annotations
@@ -103,13 +104,16 @@ class SegmentationObstacle(WorldObstacle):
         return box
 
     def volumes(self) -> dict[str, Any]:
-        """``which`` (uint8) and ``affine`` of the box, ``sdf`` (float32, mm) and its
-        ``sdf_affine`` (the box, refined on thick-slice grids: :mod:`.refine`), cached."""
+        """``which`` (uint8) and ``affine`` of the box, and (cached with ``which``) the distance
+        field ``sdf`` (float32, mm) with its ``sdf_affine`` (the box, refined on thick-slice
+        grids: :mod:`.refine`), or for ``representation: mesh`` the surface ``vertices`` and
+        ``faces`` (none where the box holds no obstacle voxel)."""
         if self._volumes is None:
             box = self.box()
             key = {"field": self.segmentation.content, "structures": _key(self.structures),
                    "shape": list(self.segmentation.shape), "affine": _rounded(self.segmentation.affine),
-                   "box": [[s.start, s.stop] for s in box], "growth": GROWTH, "refine": ANISOTROPY}
+                   "box": [[s.start, s.stop] for s in box], "growth": GROWTH, "refine": ANISOTROPY,
+                   "representation": self.representation}
             hit = self.cache.load(key)
             if hit is None:
                 arrays = self._build(box)
@@ -137,6 +141,8 @@ class SegmentationObstacle(WorldObstacle):
                 which[(part == s.value) & (which == 0)] = i + 1
             del data, part
         inner = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
+        if self.representation == "mesh":  # the surface of the box's voxels; no field needed
+            return {"which": np.ascontiguousarray(which[inner]), **self._surface(which[inner] > 0, box)}
         mask = which > 0
         f = refinement(spacing, mask.shape)
         fine = tuple(slice(s.start * n, s.stop * n) for s, n in zip(inner, f, strict=True))
@@ -147,6 +153,15 @@ class SegmentationObstacle(WorldObstacle):
         sdf = np.ascontiguousarray(sdf, np.float32)
         return {"sdf": sdf, "which": np.ascontiguousarray(which[inner]), "diffs": max_differences(sdf),
                 "sdf_affine": refined_affine(box_affine(seg.affine, box), f)}
+
+    def _surface(self, mask: np.ndarray, box: Box) -> dict[str, np.ndarray]:
+        """Marching-cubes ``vertices`` and ``faces`` of the mask on ``box`` (none if empty)."""
+        from .surface import surface_mesh
+
+        if not mask.any():
+            return {}
+        vertices, faces = surface_mesh(mask, box_affine(self.segmentation.affine, box))
+        return {"vertices": vertices, "faces": faces}
 
     # -- obstacle interface -----------------------------------------------------------------
 
@@ -204,12 +219,10 @@ class SegmentationObstacle(WorldObstacle):
 def _world(ob: SegmentationObstacle, v: dict[str, Any]) -> CollisionWorld:
     if ob.representation == "mesh":
         from .mesh_world import MeshWorld
-        from .surface import surface_mesh
 
-        mask = np.asarray(v["which"]) > 0
-        if not mask.any():
+        if "vertices" not in v:
             return _empty_world(v)
-        return MeshWorld(*surface_mesh(mask, v["affine"]), ob.contains)
+        return MeshWorld(v["vertices"], v["faces"], ob.contains)
     return DistanceFieldWorld(v["sdf"], v["sdf_affine"], v["diffs"])
 
 
