@@ -12,10 +12,9 @@ Files in the study folder:
 
 - ``study.json``: the study's definition (kind, envs, time, seed, planner, scene, protocol); ``--resume``
   refuses a folder made by a different definition;
-- ``results.jsonl``: one JSON record per finished (scene, objective) run, appended by the parent
-  process only, each line written whole and fsync'ed, so an interrupted study (Ctrl-C, kill)
-  loses no finished run; a torn last line is cut off on resume and the run it held is redone.
-  Runs cut short by an interrupt are never recorded.
+- ``results.jsonl``: one JSON record per finished (scene, objective) run
+  (:class:`needle_ompl.jobs.ResultsFile`: an interrupted study loses no finished run). Runs cut
+  short by an interrupt are never recorded.
 
 Runs go to local worker processes (spawn; default one per core) or, with ``scheduler``, to a
 ``dask.distributed`` cluster.
@@ -28,16 +27,14 @@ import json
 import math
 import os
 import signal
-import sys
 import time
-from collections.abc import Callable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 from .errors import InputError
+from .jobs import Progress, ResultsFile, run_dask, run_local
 
 OBJECTIVES = ("force", "length")
 RESULTS = "results.jsonl"
@@ -150,40 +147,15 @@ def _remote_job(study_dict: dict[str, Any], index: int, objective: str) -> dict[
     return run_job(Study(**study_dict), index, objective)
 
 
-class ResultsFile:
-    """The study's append-only record file."""
+def study_results(folder: Path) -> ResultsFile:
+    """The study's record file."""
+    return ResultsFile(folder / RESULTS, RECORD_FORMAT)
 
-    def __init__(self, folder: Path) -> None:
-        self.path = folder / RESULTS
 
-    def read(self, repair: bool = False) -> list[dict[str, Any]]:
-        """Every whole record; with ``repair``, cut a torn last line off the file."""
-        if not self.path.exists():
-            return []
-        data = self.path.read_bytes()
-        records, good = [], 0
-        for line in data.splitlines(keepends=True):
-            if not line.endswith(b"\n"):
-                break
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                break
-            if rec.get("format") != RECORD_FORMAT:
-                raise InputError(str(self.path), f"line {len(records) + 1}", "not a study-run record")
-            records.append(rec)
-            good += len(line)
-        if repair and good < len(data):
-            with open(self.path, "r+b") as fh:
-                fh.truncate(good)
-        return records
-
-    def append(self, record: dict[str, Any]) -> None:
-        line = (json.dumps(record, separators=(",", ":")) + "\n").encode()
-        with open(self.path, "ab") as fh:
-            fh.write(line)
-            fh.flush()
-            os.fsync(fh.fileno())
+def _describe(record: dict[str, Any]) -> str:
+    cost = record.get("max_force")
+    return (f"scene {record['scene']} {record['objective']}: "
+            f"{'unsolved' if cost is None else f'{cost:.3f} mN/mm'}")
 
 
 def prepare(study: Study, folder: Path, resume: bool) -> list[tuple[int, str]]:
@@ -192,7 +164,7 @@ def prepare(study: Study, folder: Path, resume: bool) -> list[tuple[int, str]]:
     refuse_existing(folder, resume)
     folder.mkdir(parents=True, exist_ok=True)
     spec = folder / STUDY
-    results = ResultsFile(folder)
+    results = study_results(folder)
     if spec.exists():
         old = json.loads(spec.read_text())
         mine = study.to_dict()
@@ -217,77 +189,7 @@ def load_study(folder: Path) -> tuple[Study, list[dict[str, Any]]]:
     if obj.get("format") != STUDY_FORMAT:
         raise InputError(str(spec), "format", f"expected {STUDY_FORMAT!r}")
     fields = {k: obj[k] for k in Study.__dataclass_fields__ if k in obj}
-    return Study(**fields), ResultsFile(folder).read()
-
-
-class Progress:
-    """A bar with ETA on a terminal, plain log lines (about every 5 %) otherwise."""
-
-    def __init__(self, total: int, done: int, stream=sys.stderr) -> None:
-        self.total, self.count, self.stream = total, done, stream
-        self.t0 = time.monotonic()
-        self.start = done
-        self.bar = None
-        if stream.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=done, unit="run", file=stream, dynamic_ncols=True)
-        self._next_log = done
-
-    def update(self, record: dict[str, Any]) -> None:
-        self.count += 1
-        if self.bar is not None:
-            self.bar.update(1)
-            return
-        if self.count >= self._next_log or self.count == self.total:
-            rate = (time.monotonic() - self.t0) / max(1, self.count - self.start)
-            eta = rate * (self.total - self.count)
-            cost = record.get("max_force")
-            print(f"[{self.count}/{self.total}] scene {record['scene']} {record['objective']}: "
-                  f"{'unsolved' if cost is None else f'{cost:.3f} mN/mm'}; ETA {eta:.0f} s",
-                  file=self.stream, flush=True)
-            self._next_log = self.count + max(1, self.total // 20)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _local(study: Study, jobs: list[tuple[int, str]], workers: int) -> Iterator[dict[str, Any]]:
-    ctx = get_context("spawn")
-    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
-    pending: set[Future] = set()
-    queue = list(jobs)
-    try:
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:
-                pending.add(pool.submit(run_job, study, *queue.pop(0)))
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                yield fut.result()
-    finally:
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        unfinished = any(not f.done() for f in pending)
-        pool.shutdown(wait=not unfinished, cancel_futures=True)
-        if unfinished:  # interrupted: stop the runs in flight, their results would be dropped
-            for proc in procs:
-                proc.terminate()
-
-
-def _dask(study: Study, jobs: list[tuple[int, str]], address: str) -> Iterator[dict[str, Any]]:
-    from distributed import Client, as_completed
-
-    try:
-        client = Client(address, timeout=10)
-    except OSError as exc:
-        raise InputError("--scheduler", "", f"cannot reach the Dask scheduler at {address}: {exc}") from exc
-    futures = [client.submit(_remote_job, asdict(study), i, obj, pure=False) for i, obj in jobs]
-    try:
-        for fut in as_completed(futures):
-            yield fut.result()
-    finally:
-        client.cancel(futures)
-        client.close()
+    return Study(**fields), study_results(folder).read()
 
 
 def run_study(study: Study, folder: Path, *, resume: bool = False, workers: int | None = None,
@@ -298,13 +200,14 @@ def run_study(study: Study, folder: Path, *, resume: bool = False, workers: int 
     KeyboardInterrupt propagates after the workers are stopped; finished runs stay recorded.
     """
     jobs = prepare(study, folder, resume)
-    results = ResultsFile(folder)
+    results = study_results(folder)
     total = len(study.jobs())
-    bar = Progress(total, total - len(jobs)) if progress else None
+    bar = Progress(total, total - len(jobs), _describe) if progress else None
     if scheduler:
-        stream = _dask(study, jobs, scheduler)
+        stream = run_dask(_remote_job, [(asdict(study), i, obj) for i, obj in jobs], scheduler)
     else:
-        stream = _local(study, jobs, workers or os.cpu_count() or 1)
+        stream = run_local(run_job, [(study, i, obj) for i, obj in jobs], workers or os.cpu_count() or 1,
+                           _worker_init)
     try:
         for record in stream:
             if record.get("interrupted"):

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION, ForceParams
@@ -73,8 +74,9 @@ def proximal_force(n_d, kappa, length, mu, f_c):
     return out
 
 
+@numba.njit(cache=True)
 def proximal_force_scalar(n_d: float, kappa: float, length: float, mu: float, f_c: float) -> float:
-    """Scalar twin of :func:`proximal_force` (plain ``math``; numba-compilable)."""
+    """Scalar twin of :func:`proximal_force` (compiled; callable from Python and from kernels)."""
     a = mu * kappa * length
     drive = mu * f_c * length
     if a <= 0.0:
@@ -87,6 +89,7 @@ def proximal_force_scalar(n_d: float, kappa: float, length: float, mu: float, f_
     return out
 
 
+@numba.njit(cache=True)
 def edge_step(
     n_rot: float,
     n_norot: float,
@@ -107,6 +110,7 @@ def edge_step(
     (``UNSTARTED`` if that track has not met a segment of its type); ``cost`` is the partial
     path's bottleneck. A track starts at its F_p at the distal end of the first segment of its
     type. The single model uses only ``n_rot``. Returns the new (n_rot, n_norot, cost).
+    Compiled, so kernels (the closed-loop replanner's) call it too.
     """
     if single or kappa <= ROTATING_MAX_FRACTION * kappa_max:
         if n_rot < 0.0:

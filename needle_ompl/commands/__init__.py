@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("plot_cmd", "write figures of plans: force profiles, cost versus time, projections (PNG, PDF)"),
     "scene": ("scene_cmd", "generate a scene file (random-spheres, from-segmentation, lung-phantom, "
                            "chest-ct) or derive vessels from a CT"),
+    "simulate": ("simulate_cmd", "execute plans under curvature and sensing uncertainty, replanning for "
+                 "shaft force from the sensed tip (or open loop); many runs, resumable"),
     "view": ("view_cmd", "show plans in a 3-D viewer (live in the browser, or a static HTML file)"),
 }
 """Command name -> (module under this package, one-line help)."""

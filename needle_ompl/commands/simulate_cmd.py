@@ -1,0 +1,97 @@
+"""`needle-ompl simulate SCENE`: execute plans under curvature and sensing uncertainty, with
+force-aware replanning from the sensed tip (or open loop), many runs, resumable.
+
+    simulate SCENE.yaml|lung|spheres --runs N --time T [--envs E] [--kappa-sd S] [--kappa-noise S2]
+             [--phi-sd A] [--sensor-sd E] [--replan-every D] [--replan-time R] [--cost force|length]
+             [--open-loop] [--plan PLAN.json] [--seed K] [--workers W | --scheduler ADDR] --out DIR [--resume]
+
+``lung`` is the shipped lung phantom, ``spheres`` the paper's random sphere scenes (``--envs``
+of them, seeds K + i). DIR gets ``plans/``, ``results.jsonl`` (a record per run, kept on Ctrl-C),
+``summary.json`` and ``paths.png`` (executed insertions over the plan of scene 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import InputError
+from .sphere_options import add_protocol_arguments, protocol_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scene", metavar="SCENE", help="scene file, 'lung' (the shipped phantom) or "
+                        "'spheres' (the random sphere generator, --envs scenes)")
+    parser.add_argument("--runs", type=int, required=True, help="simulated insertions per scene")
+    parser.add_argument("--time", type=float, required=True, help="seconds for each scene's initial plan")
+    parser.add_argument("--envs", type=int, default=1, help="sphere scenes (with 'spheres'; default 1)")
+    parser.add_argument("--cost", choices=("force", "length"), default="force",
+                        help="objective of the initial plan and of every replan (default force)")
+    parser.add_argument("--kappa-sd", type=float, default=0.0, metavar="S",
+                        help="relative sd of the needle's curvature, one factor per run (default 0)")
+    parser.add_argument("--kappa-noise", type=float, default=0.0, metavar="S2",
+                        help="relative sd of curvature noise drawn per mm of insertion (default 0)")
+    parser.add_argument("--phi-sd", type=float, default=0.0, metavar="RAD",
+                        help="sd of the bevel angle after each needle rotation (default 0)")
+    parser.add_argument("--sensor-sd", type=float, default=0.0, metavar="MM",
+                        help="sd of the sensed tip position per axis; tangent sd = this / 10 mm (default 0)")
+    parser.add_argument("--replan-every", type=float, default=2.0, metavar="MM",
+                        help="insertion between replans (default 2)")
+    parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",
+                        help="longest replan; past it the previous plan is kept (default 0.1)")
+    parser.add_argument("--open-loop", action="store_true", help="execute the initial plan unchanged")
+    parser.add_argument("--plan", metavar="PLAN.json", help="execute this plan instead of planning "
+                        "(a scene file only)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of plans and runs (default 0)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local worker processes (default: cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address")
+    parser.add_argument("--out", required=True, metavar="DIR")
+    parser.add_argument("--resume", action="store_true", help="continue the simulation in DIR")
+    add_protocol_arguments(parser)
+
+
+def simulation_from_args(args: argparse.Namespace):
+    from ..simulation.study import SPHERES, Simulation
+    from .experiment_cmd import default_lung_scene
+
+    scene = {"lung": default_lung_scene()}.get(args.scene, args.scene)
+    if scene != SPHERES:
+        scene = str(Path(scene).resolve())
+    protocol = protocol_from_args(args).changes() if scene == SPHERES else None
+    return Simulation(scene, args.runs, args.time, args.envs, args.cost, args.seed, args.kappa_sd,
+                      args.kappa_noise, args.phi_sd, args.sensor_sd, args.replan_every, args.replan_time,
+                      args.open_loop, protocol, None if args.plan is None else str(Path(args.plan).resolve()))
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..path import read_json
+    from ..simulation.study import load_simulation, plan_file, run_simulation, scene_of
+    from ..viz.simulation_figures import paths_figure
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers", "", f"must be >= 1, got {args.workers}")
+    sim = simulation_from_args(args)
+    out = Path(args.out)
+    s = run_simulation(sim, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler)
+    _, records = load_simulation(out)
+    runs = [r for r in records if r["scene"] == 0 and r.get("planned")]
+    figure = None
+    if runs:
+        plan_points = np.asarray(read_json(plan_file(out, 0)).get("points") or np.zeros((0, 3)))
+        figure = paths_figure(scene_of(sim, 0), plan_points, runs, out / "paths")[0]
+    if not s["runs"]:
+        print(f"no run executed ({s['unplanned']} without an initial plan); summary {out / 'summary.json'}")
+        return 1
+    te, pf = s["target_error"], s["peak_force"]
+    hz = s["replan_hz"]
+    print(f"{s['runs']} runs ({'open' if sim.open_loop else 'closed'} loop, {sim.cost} cost): target error "
+          f"median {te['median']:.3f} mm, q90 {te['q90']:.3f}, max {te['max']:.3f}; contact in "
+          f"{s['collisions']['contact']}, margin in {s['collisions']['margin']}; peak f_perp median "
+          f"{pf['median']:.3f} mN/mm, CVaR90 {pf['cvar90']:.3f}"
+          + ("" if s["sheared"] is None else f"; sheared {100 * s['sheared']:.0f} %")
+          + ("" if hz is None else f"; replanning {hz['median']:.0f} Hz median, {hz['min']:.0f} Hz min"))
+    print(f"summary {out / 'summary.json'}" + (f"; figure {figure}" if figure else ""))
+    return 0

@@ -1,0 +1,340 @@
+"""Closed-loop (or open-loop) insertions of many runs: plans, records, summary; resumable.
+
+A simulation (:class:`Simulation`) executes, on each of its scenes (a scene file, or ``envs``
+random sphere scenes of the paper's protocol with seeds ``seed + i``), the scene's initial plan
+``runs`` times under the given uncertainty. Files in the output folder:
+
+- ``simulation.json``: the definition; ``--resume`` refuses a folder made by another one;
+- ``plans/scene_<i>.json``: the initial plan of scene i (a plan file, planned once in the parent
+  with seed ``seed + i`` for ``time`` s, or the ``--plan`` file), reused on resume, so every run
+  of a scene executes the same plan and a resumed simulation continues the same experiment;
+- ``results.jsonl``: one record per finished run (:class:`needle_ompl.jobs.ResultsFile`);
+- ``summary.json``: :func:`summarise` of the records (rewritten at the end, also after Ctrl-C).
+
+Run r of scene i draws its needle, sensor and replanner noise from seed
+SeedSequence([seed, i, r]): the open and the closed loop of one (seed, scene, run) meet the same
+needle and the same sensor noise.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import signal
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..jobs import Progress, ResultsFile, run_dask, run_local
+from ..path import write_json_atomic
+
+SIMULATION = "simulation.json"
+RESULTS = "results.jsonl"
+SUMMARY = "summary.json"
+PLANS = "plans"
+DEFINITION_FORMAT = "needle-ompl/simulation"
+RECORD_FORMAT = "needle-ompl/simulation-run"
+SUMMARY_FORMAT = "needle-ompl/simulation-summary"
+SPHERES = "spheres"
+"""The scene name of the random sphere generator."""
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What a simulation runs (module docstring); lengths mm, angles rad, times s."""
+
+    scene: str
+    runs: int
+    time: float
+    envs: int = 1
+    cost: str = "force"
+    seed: int = 0
+    kappa_sd: float = 0.0
+    kappa_noise: float = 0.0
+    phi_sd: float = 0.0
+    sensor_sd: float = 0.0
+    replan_every: float = 2.0
+    replan_time: float = 0.1
+    open_loop: bool = False
+    protocol: dict[str, Any] | None = None
+    plan: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
+
+    def uncertainty(self):
+        from .needle import Uncertainty
+
+        return Uncertainty(self.kappa_sd, self.kappa_noise, self.phi_sd, self.sensor_sd)
+
+    def loop(self):
+        from .run import Loop
+
+        return Loop(self.replan_every, self.replan_time, self.open_loop)
+
+    def jobs(self) -> list[tuple[int, int]]:
+        return [(i, r) for i in range(self.envs) for r in range(self.runs)]
+
+
+def check(sim: Simulation) -> None:
+    """One-line InputError naming the first option that cannot run."""
+    from ..problem import OBJECTIVES
+
+    if sim.cost not in OBJECTIVES:
+        raise InputError("--cost", "", f"must be one of {', '.join(OBJECTIVES)}, got {sim.cost!r}")
+    for flag, value in (("--runs", sim.runs), ("--envs", sim.envs)):
+        if value < 1:
+            raise InputError(flag, "", f"must be >= 1, got {value}")
+    for flag, value, positive in (
+            ("--time", sim.time, True), ("--replan-every", sim.replan_every, True),
+            ("--replan-time", sim.replan_time, True), ("--kappa-sd", sim.kappa_sd, False),
+            ("--kappa-noise", sim.kappa_noise, False), ("--phi-sd", sim.phi_sd, False),
+            ("--sensor-sd", sim.sensor_sd, False)):
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            kind = "positive" if positive else "non-negative"
+            raise InputError(flag, "", f"must be a {kind} number, got {value}")
+    if sim.scene != SPHERES:
+        if not Path(sim.scene).is_file():
+            raise InputError(sim.scene, "", "scene file not found")
+        if sim.envs != 1:
+            raise InputError("--envs", "", "only the sphere generator has several scenes")
+    elif sim.plan is not None:
+        raise InputError("--plan", "", "a plan file goes with a scene file, not the sphere generator")
+    if sim.plan is not None and not Path(sim.plan).is_file():
+        raise InputError(sim.plan, "", "plan file not found")
+
+
+def scene_of(sim: Simulation, index: int):
+    """Scene ``index`` of the simulation."""
+    if sim.scene == SPHERES:
+        from ..scenes.random_spheres import SphereProtocol, random_spheres_scene
+
+        return random_spheres_scene(sim.seed + index, protocol=SphereProtocol.from_dict(sim.protocol))
+    return _scene_file(sim.scene)
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_file(path: str):
+    from .. import scene as scene_mod
+
+    return scene_mod.load(path)
+
+
+@functools.lru_cache(maxsize=4)
+def _problem(sim: Simulation, index: int):
+    from ..problem import NeedleProblem
+
+    return NeedleProblem(scene_of(sim, index), sim.cost)
+
+
+def plan_file(folder: Path, index: int) -> Path:
+    return folder / PLANS / f"scene_{index}.json"
+
+
+def make_plans(sim: Simulation, folder: Path) -> None:
+    """The initial plan of every scene not yet planned (the parent's work, before the runs)."""
+    from ..path import load, read_json
+    from ..planning import plan, plan_to_dict
+
+    (folder / PLANS).mkdir(exist_ok=True)
+    for i in range(sim.envs):
+        out = plan_file(folder, i)
+        if out.exists():
+            continue
+        scene = scene_of(sim, i)
+        if sim.plan is not None:
+            load(sim.plan, scene.needle.kappa_max)  # a malformed plan fails here, naming its field
+            body = read_json(sim.plan)
+        else:
+            body = plan_to_dict(plan(scene, sim.cost, "rgrrt", sim.time, sim.seed + i))
+            if body.get("interrupted"):
+                raise KeyboardInterrupt
+        write_json_atomic(out, body)
+
+
+@functools.lru_cache(maxsize=8)
+def _plan(path: str, kappa_max: float):
+    from ..path import load, read_json
+
+    body = read_json(path)
+    return (load(path, kappa_max) if body.get("segments") else None), body.get("max_force")
+
+
+def run_seed(sim: Simulation, index: int, run: int) -> int:
+    return int(np.random.SeedSequence([sim.seed, index, run]).generate_state(1)[0])
+
+
+def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any]:
+    """Execute run ``run`` of scene ``index`` and return its record (runs in a worker)."""
+    from .outcome import outcome
+    from .run import simulate
+
+    scene = scene_of(sim, index)
+    path, planned_cost = _plan(str(plan_file(Path(folder), index)), scene.needle.kappa_max)
+    seed = run_seed(sim, index, run)
+    rec: dict[str, Any] = {"format": RECORD_FORMAT, "version": 1, "scene": index, "scene_name": scene.name,
+                           "run": run, "seed": seed, "objective": sim.cost,
+                           "loop": "open" if sim.open_loop else "closed", "planned": path is not None,
+                           "plan_max_force": planned_cost, "f_shear": scene.force_model.f_shear}
+    if path is None:
+        return rec
+    problem = _problem(sim, index)
+    t0 = time.perf_counter()
+    ex = simulate(problem, path, sim.uncertainty(), sim.loop(), seed)
+    executed, measured = outcome(problem, ex.path)
+    body = executed.to_dict()
+    stop = executed.total_length
+    replans = [r for r in ex.replans if r.depth <= stop + 1e-9]
+    outcomes = {k: sum(r.outcome == k for r in replans) for k in ("new", "kept", "on plan")}
+    rec.update({
+        "kappa_factor": ex.factor, "true_kappa_max": ex.true_kappa_max, "factor_estimate": ex.factor_estimate,
+        "start": body["start"], "segments": body["segments"],
+        "points": np.round(executed.sample(0.5).points, 4).tolist(),
+        **measured,
+        "replans": len(replans), "replan_times": [r.time for r in replans],
+        "replan_outcomes": outcomes, "wall_time": time.perf_counter() - t0,
+    })
+    return rec
+
+
+def _remote_job(sim_dict: dict[str, Any], folder: str, index: int, run: int) -> dict[str, Any]:
+    return run_job(Simulation(**sim_dict), folder, index, run)
+
+
+def _worker_init() -> None:
+    """Ignore Ctrl-C (the parent stops the runs), skip interpreter finalisation (spurious
+    nanobind leak reports) and load the compiled kernels by simulating once."""
+    import atexit
+    import os
+
+    from ..planning import plan
+    from ..problem import NeedleProblem
+    from ..scenes.random_spheres import random_spheres_scene
+    from .needle import Uncertainty
+    from .run import Loop, simulate
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    atexit.register(os._exit, 0)
+    scene = random_spheres_scene(0)
+    path = plan(scene, "force", "rgrrt", 0.05, 0).path
+    if path is not None:
+        simulate(NeedleProblem(scene, "force"), path, Uncertainty(0.1, 0.0, 0.0, 0.1), Loop(), 0)
+
+
+def prepare(sim: Simulation, folder: Path, resume: bool) -> list[tuple[int, int]]:
+    """Create or reopen the folder, plan the scenes; the (scene, run) jobs still to run."""
+    check(sim)
+    spec = folder / SIMULATION
+    if spec.exists() and not resume:
+        raise InputError(str(folder), "", "a simulation exists here; pass --resume to continue it")
+    folder.mkdir(parents=True, exist_ok=True)
+    if spec.exists():
+        from ..path import read_json
+
+        old, mine = read_json(spec), sim.to_dict()
+        diff = [k for k in mine if old.get(k) != mine[k]]
+        if diff:
+            raise InputError(str(spec), diff[0], f"differs from this run ({old.get(diff[0])!r} vs "
+                             f"{mine[diff[0]]!r}); use another --out")
+    else:
+        write_json_atomic(spec, sim.to_dict())
+    make_plans(sim, folder)
+    done = {(r["scene"], r["run"]) for r in results_file(folder).read(repair=True)}
+    return [j for j in sim.jobs() if j not in done]
+
+
+def results_file(folder: Path) -> ResultsFile:
+    return ResultsFile(folder / RESULTS, RECORD_FORMAT)
+
+
+def load_simulation(folder: Path) -> tuple[Simulation, list[dict[str, Any]]]:
+    """The definition and the finished records of a simulation folder."""
+    from ..path import read_json
+
+    spec = folder / SIMULATION
+    if not spec.exists():
+        raise InputError(str(folder), "", f"no {SIMULATION} here: not a simulation folder")
+    obj = read_json(spec)
+    if obj.get("format") != DEFINITION_FORMAT:
+        raise InputError(str(spec), "format", f"expected {DEFINITION_FORMAT!r}")
+    names = {f.name for f in fields(Simulation)}
+    return Simulation(**{k: v for k, v in obj.items() if k in names}), results_file(folder).read()
+
+
+def _describe(rec: dict[str, Any]) -> str:
+    if not rec.get("planned"):
+        return f"scene {rec['scene']} run {rec['run']}: no initial plan"
+    return (f"scene {rec['scene']} run {rec['run']}: target error {rec['target_error']:.3f} mm, "
+            f"peak f_perp {rec['peak_force']:.3f} mN/mm")
+
+
+def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, workers: int | None = None,
+                   scheduler: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run every missing job, then write and return the summary. KeyboardInterrupt propagates
+    after the workers stop; finished runs stay recorded and summarised."""
+    import os
+
+    jobs = prepare(sim, folder, resume)
+    results = results_file(folder)
+    total = len(sim.jobs())
+    bar = Progress(total, total - len(jobs), _describe) if progress else None
+    if scheduler:
+        stream = run_dask(_remote_job, [(asdict(sim), str(folder), i, r) for i, r in jobs], scheduler)
+    else:
+        stream = run_local(run_job, [(sim, str(folder), i, r) for i, r in jobs],
+                           workers or os.cpu_count() or 1, _worker_init)
+    try:
+        for rec in stream:
+            results.append(rec)
+            if bar is not None:
+                bar.update(rec)
+    finally:
+        if bar is not None:
+            bar.close()
+        records = results.read()
+        summary = summarise(records, total)
+        summary["simulation"] = sim.to_dict()
+        write_json_atomic(folder / SUMMARY, summary)
+    return summary
+
+
+def cvar(values: np.ndarray, level: float = 0.9) -> float:
+    """Mean of the worst (largest) 1 - level fraction, at least one value."""
+    v = np.sort(values)[::-1]
+    return float(v[: max(1, math.ceil((1.0 - level) * v.size))].mean())
+
+
+def summarise(records: list[dict[str, Any]], total: int) -> dict[str, Any]:
+    """The summary of a simulation's records (module docstring of :mod:`.study`)."""
+    done = [r for r in records if r.get("planned")]
+    out: dict[str, Any] = {"format": SUMMARY_FORMAT, "version": 1, "runs": len(done),
+                           "unplanned": len(records) - len(done), "complete": len(records) == total}
+    if not done:
+        return out
+    err = np.array([r["target_error"] for r in done])
+    peak = np.array([r["peak_force"] for r in done])
+    angles = [r["target_angle"] for r in done if r["target_angle"] is not None]
+    sheared = [r["shear_depth"] is not None for r in done]
+    times = np.concatenate([np.asarray(r["replan_times"], float) for r in done])
+    per_run = [float(np.median(1.0 / np.asarray(r["replan_times"]))) for r in done if r["replan_times"]]
+    out.update({
+        "target_error": {"median": float(np.median(err)), "q90": float(np.quantile(err, 0.9)),
+                         "max": float(err.max())},
+        "target_angle": None if not angles else {"median": float(np.median(angles)),
+                                                 "q90": float(np.quantile(angles, 0.9))},
+        "collisions": {"margin": sum(r["margin"] for r in done), "contact": sum(r["contact"] for r in done)},
+        "peak_force": {"median": float(np.median(peak)), "q90": float(np.quantile(peak, 0.9)),
+                       "cvar90": cvar(peak)},
+        "insertion_force": {"median": float(np.median([r["insertion_force"] for r in done]))},
+        "sheared": None if done[0]["f_shear"] is None else float(np.mean(sheared)),
+        "replan_hz": None if times.size == 0 else {
+            "median": float(np.median(1.0 / times)), "min": float((1.0 / times).min()),
+            "run_median_min": float(min(per_run))},
+        "replans_kept": int(sum(r["replan_outcomes"]["kept"] for r in done)),
+        "replans": int(sum(r["replans"] for r in done)),
+    })
+    return out
