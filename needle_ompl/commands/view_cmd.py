@@ -1,5 +1,8 @@
 """`needle-ompl view PLAN.json [more plans]`: live meshcat viewer, or a static HTML file.
 
+``--simulation DIR [--run R ...] [--scene-index I]`` adds a simulation's scene I: its initial
+plan and the executed insertions of runs R (default run 0) beside it, on that scene.
+
 Without ``--html``: start a viewer server on 127.0.0.1, print its URL, open a browser (unless
 ``--no-browser`` or no display) and serve until Ctrl-C (or ``--hold`` seconds); the server
 is stopped on the way out. With ``--html OUT``: write one self-contained page (works from
@@ -26,7 +29,13 @@ from ..errors import InputError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("plans", nargs="+", metavar="PLAN.json", help="plan files (needle-ompl plan --out)")
+    parser.add_argument("plans", nargs="*", metavar="PLAN.json", help="plan files (needle-ompl plan --out)")
+    parser.add_argument("--simulation", metavar="DIR", help="a needle-ompl simulate folder: show a "
+                        "scene's initial plan and executed runs")
+    parser.add_argument("--run", type=int, action="append", metavar="R", dest="show_runs",
+                        help="executed run to show with --simulation (repeatable; default 0)")
+    parser.add_argument("--scene-index", type=int, default=0, metavar="I",
+                        help="scene of --simulation (default 0)")
     parser.add_argument("--scene", help="scene YAML/JSON (default: the plan's own scene file, if present)")
     parser.add_argument("--html", metavar="OUT.html", help="write a self-contained HTML file and exit")
     parser.add_argument("--no-browser", action="store_true", help="do not open a browser (live viewer)")
@@ -53,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
+    if not args.plans and args.simulation is None:
+        raise InputError("view", "", "give plan files, --simulation DIR, or both")
+    if args.simulation is None and (args.show_runs is not None or args.scene_index != 0):
+        raise InputError("--run" if args.show_runs is not None else "--scene-index", "", "needs --simulation")
     if args.hold is not None and not (math.isfinite(args.hold) and args.hold >= 0):
         raise InputError("--hold", "", f"must be a non-negative number of seconds, got {args.hold}")
     if not 0 <= args.port <= 65535:
@@ -98,8 +111,18 @@ def run(args: argparse.Namespace) -> int:
     from ..viz.meshcat_scene import Markers, ViewOptions
 
     window = _window(args.image_window)
-    plans = [read_plan(p) for p in args.plans]
-    scene = scene_mod.load(args.scene) if args.scene else scene_for_plan(plans[0], args.plans[0])
+    pairs = [(read_plan(p), p) for p in args.plans]
+    sim_scene = None
+    if args.simulation is not None:
+        from ..simulation.viewing import simulation_plans
+
+        more, sim_scene = simulation_plans(Path(args.simulation), args.scene_index, args.show_runs or [0])
+        pairs += more
+    plans, sources = [p for p, _ in pairs], [s for _, s in pairs]
+    if args.scene:
+        scene = scene_mod.load(args.scene)
+    else:
+        scene = sim_scene if sim_scene is not None else scene_for_plan(plans[0], sources[0])
     planes = () if args.image is None else _planes(args.image, window, scene, plans[0])
     options = ViewOptions(quantity=args.colour, frames=args.frames, play=args.play,
                           scale_max=args.scale_max, tube_radius=args.tube_radius,
@@ -107,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     if args.html is not None:
         from ..viz.static import write_html
 
-        views = plan_views(list(zip(plans, args.plans, strict=True)), spacing=1.0)
+        views = plan_views(pairs, spacing=1.0)
         markers = None if scene is not None else Markers.from_plan(plans[0])
         title = f"needle-ompl: {', '.join(v.label for v in views)}"
         size, _ = write_html(args.html, views, scene, markers, options, title)
@@ -116,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     from ..viz.server import ServerError
 
     try:
-        return view_plans(plans, scene, sources=args.plans, options=options,
+        return view_plans(plans, scene, sources=sources, options=options,
                           open_browser=not args.no_browser, hold=args.hold, port=args.port)
     except ServerError as exc:
         raise InputError("--port" if args.port else "viewer", "", str(exc)) from None

@@ -11,11 +11,15 @@ base edges, the two-track rule), and takes the cheapest collision-free one. When
 grows the tree RG-RRT style toward points the tip can reach, until a connection appears or the
 time is up; then the caller keeps its previous plan.
 
-Cone: arc 1 leaves the tip exactly along its sensed tangent (a needle cannot kink); arc 2 may
-meet the node's tangent within ``CONE`` (0.05 rad, 2.9 deg). That kink lies at least one arc
-ahead, so it is never executed as such: the next replan, ``replan_every`` mm on, connects anew
-from where the needle really is. At the target (fixed arrival direction) the cone is
-``TARGET_CONE``: the final approach trades up to that much arrival angle for position.
+Cone: arc 1 leaves the tip exactly along its estimated tangent (a needle cannot kink); arc 2
+may meet the node's tangent within ``CONE`` (0.01 rad, 0.6 deg). That kink lies at least one
+arc ahead, so it is never executed as such: the next replan, ``replan_every`` mm on, connects
+anew from where the needle really is. Two arcs (six parameters for the five of a position and
+a tangent) can close the cone nearly exactly, so it may be small: on sphere scenes with 15 %
+curvature error and 0.3 mm sensing, cones of 0.05, 0.02 and 0.01 rad gave median target errors
+of 0.09, 0.04 and 0.03 mm at the same shaft force; at 0.005 rad connections get rarer and the
+force rises. At the target (fixed arrival direction) the cone is ``TARGET_CONE`` (0.1 rad): the
+final approach trades up to that much arrival angle for position.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from ..problem import NeedleProblem
 from .arcs import Arc, bend_direction, same_angle
 from .connect import PrefixEnvelope, connections, with_prefix
 
-CONE = 0.05
+CONE = 0.01
 """rad: largest angle between arc 2's end tangent and the tangent of the node it joins."""
 TARGET_CONE = 0.1
 """rad: the same at the target when the scene fixes the arrival direction."""

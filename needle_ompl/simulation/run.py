@@ -154,7 +154,8 @@ def simulate(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loo
 
 
 def _approaching(p: np.ndarray, R: np.ndarray, target: np.ndarray) -> bool:
-    return float(R[:, 2] @ (target - p)) > 0.0
+    """The target lies ahead of the tip (by more than round-off)."""
+    return float(R[:, 2] @ (target - p)) > 1e-6
 
 
 def _tissue_at(problem: NeedleProblem, point: np.ndarray) -> tuple[float, float, float]:

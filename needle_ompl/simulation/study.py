@@ -7,7 +7,9 @@ random sphere scenes of the paper's protocol with seeds ``seed + i``), the scene
 - ``simulation.json``: the definition; ``--resume`` refuses a folder made by another one;
 - ``plans/scene_<i>.json``: the initial plan of scene i (a plan file, planned once in the parent
   with seed ``seed + i`` for ``time`` s, or the ``--plan`` file), reused on resume, so every run
-  of a scene executes the same plan and a resumed simulation continues the same experiment;
+  of a scene executes the same plan and a resumed simulation continues the same experiment. A
+  plan already there is executed as it is: copying another simulation's ``plans/`` into a new
+  folder runs the same plans another way (open loop, other noise);
 - ``results.jsonl``: one record per finished run (:class:`needle_ompl.jobs.ResultsFile`);
 - ``summary.json``: :func:`summarise` of the records (rewritten at the end, also after Ctrl-C).
 
@@ -186,7 +188,7 @@ def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any
     t0 = time.perf_counter()
     ex = simulate(problem, path, sim.uncertainty(), sim.loop(), seed)
     executed, measured = outcome(problem, ex.path)
-    body = executed.to_dict()
+    body = (executed if problem.tissue is None else problem.tissue.split(executed)).to_dict()
     stop = executed.total_length
     replans = [r for r in ex.replans if r.depth <= stop + 1e-9]
     outcomes = {k: sum(r.outcome == k for r in replans) for k in ("new", "kept", "on plan")}
