@@ -1,7 +1,7 @@
 """Benchmark: what closing the loop buys, and force- vs length-objective replanning.
 
     .venv/bin/python scripts/bench_simulate.py [--out out/bench_simulate] [--scenes 20] [--runs 20]
-        [--envs 24] [--time 1] [--lung-time 5] [--kappa-sd 0.15] [--sensor-sd 0.3] [--workers 2]
+        [--envs 30] [--time 1] [--lung-time 5] [--kappa-sd 0.15] [--sensor-sd 0.3] [--workers 2]
 
 On the first ``--scenes`` sphere scenes of the random generator (seeds 0.. of ``--envs``) that
 both objectives plan, and on the shipped lung phantom, ``--runs`` runs each: ``needle-ompl
@@ -83,7 +83,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_simulate"))
     ap.add_argument("--scenes", type=int, default=20)
-    ap.add_argument("--envs", type=int, default=24)
+    ap.add_argument("--envs", type=int, default=30)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--time", type=float, default=1.0, help="initial planning time per sphere scene")
     ap.add_argument("--lung-time", type=float, default=5.0, help="initial planning time on the lung scene")
@@ -128,7 +128,8 @@ def main() -> None:
         sim, _ = load_simulation(out / name / "force_closed")
         first = both[0]
         pts = np.asarray(json.loads(plan_file(out / name / "force_closed", first).read_text())["points"])
-        runs = [r for r in chosen[("force", "closed")] if r["scene"] == first]
+        runs = {f"force objective, {lp} loop": [r for r in chosen[("force", lp)] if r["scene"] == first]
+                for lp in ("closed", "open")}
         paths_figure(scene_of(sim, first), pts, runs, out / f"{name}_paths")
     ratio_lines = [f"force vs length objective, executed peak f_perp (length / force, median over paired "
                    f"runs): {n} closed loop {report[n]['force_vs_length']['closed']['median']:.2f} "

@@ -81,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     figure = None
     if runs:
         plan_points = np.asarray(read_json(plan_file(out, 0)).get("points") or np.zeros((0, 3)))
-        figure = paths_figure(scene_of(sim, 0), plan_points, runs, out / "paths")[0]
+        label = f"executed ({'open' if sim.open_loop else 'closed'} loop)"
+        figure = paths_figure(scene_of(sim, 0), plan_points, {label: runs}, out / "paths")[0]
     if not s["runs"]:
         print(f"no run executed ({s['unplanned']} without an initial plan); summary {out / 'summary.json'}")
         return 1

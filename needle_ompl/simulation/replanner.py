@@ -18,8 +18,9 @@ anew from where the needle really is. Two arcs (six parameters for the five of a
 a tangent) can close the cone nearly exactly, so it may be small: on sphere scenes with 15 %
 curvature error and 0.3 mm sensing, cones of 0.05, 0.02 and 0.01 rad gave median target errors
 of 0.09, 0.04 and 0.03 mm at the same shaft force; at 0.005 rad connections get rarer and the
-force rises. At the target (fixed arrival direction) the cone is ``TARGET_CONE`` (0.1 rad): the
-final approach trades up to that much arrival angle for position.
+force rises. At the target (fixed arrival direction) the cone is ``TARGET_CONE`` (0.05 rad):
+the final approach trades up to that much arrival angle for position (0.1 rad gave target
+errors 10 % smaller and arrival angles twice as large, 0.03 rad errors 20 % larger).
 """
 
 from __future__ import annotations
@@ -37,10 +38,11 @@ from ..planners.rgrrt_tree import Tree, backward_arc, nearest_reachable
 from ..problem import NeedleProblem
 from .arcs import Arc, bend_direction, same_angle
 from .connect import PrefixEnvelope, connections, with_prefix
+from .sensing import trace
 
 CONE = 0.01
 """rad: largest angle between arc 2's end tangent and the tangent of the node it joins."""
-TARGET_CONE = 0.1
+TARGET_CONE = 0.05
 """rad: the same at the target when the scene fixes the arrival direction."""
 NODE_SPACING = 1.0
 """mm between the tree nodes placed along a plan or completion."""
@@ -115,6 +117,17 @@ class Replanner:
         self.free_node = 0 if problem.free_target_direction else -1
         self.cone_cos = math.cos(CONE)
         self.target_cone_cos = math.cos(TARGET_CONE)
+        self.warm()
+
+    def warm(self) -> None:
+        """Run every compiled kernel of a replan once (a connection from the target's own
+        frame, the sensor's chain), so that loading their code never counts against a replan's
+        time budget."""
+        t = self.tree
+        arcs, fan_p, fan_R = self.fan(t.pos[0], t.rot[0], 1.0, self.kappa_max)
+        pre = PrefixEnvelope(*Prefix().arrays(1.0), self.params).arrays()
+        self._connect(arcs, fan_p, fan_R, 0, 1, pre, 0.0, 1.0, self.kappa_max)
+        trace(np.zeros(1), np.zeros(1), np.ones(1), 1.0, t.pos[0], t.rot[0])
 
     # -- tree ---------------------------------------------------------------------------
 

@@ -74,83 +74,114 @@ class Execution:
 
 def simulate(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loop, seed: int) -> Execution:
     """Execute ``plan`` on the problem's scene under ``u`` (see the module docstring)."""
-    scene = problem.scene
-    max_len = scene.needle.max_length
-    g_needle, g_sensor, g_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
-    needle = TrueNeedle(u, scene.needle.kappa_max, max_len, g_needle)
-    replanner = None if loop.open_loop else Replanner(problem, plan, g_plan)
-    p, R = plan.start_position.copy(), plan.start_rotation.copy()
-    pb, Rb = p.copy(), R.copy()
-    arcs: list[Arc] = arcs_of_path(plan)
-    prefix = Prefix()
-    readings = [(p.copy(), R[:, 2].copy())]
-    commanded: list[tuple[float, float, float]] = []
-    executed: list[tuple[float, float, float]] = []
-    replans: list[Replan] = []
-    phi_cmd = phi_true = 0.0
-    f_est = 1.0
-    weight = (max(u.sensor_sd, 1e-9) / model_sd(scene.needle.kappa_max, u.kappa_noise, u.phi_sd)) ** 2
-    started = False
-    left = arcs[0].length if arcs else 0.0
-    depth = 0.0
-    next_replan = loop.replan_every
-    extending = 0.0
-    last_arc = arcs[0] if arcs else Arc(0.0, 0.0, None)
-    while depth < max_len - 1e-9:
-        if not arcs:
-            # plan used up: continue the last arc while the tip still approaches the target
-            if extending >= EXTEND or not _approaching(p, R, scene.target):
+    return _Insertion(problem, plan, u, loop, seed).run()
+
+
+class _Insertion:
+    """One run's state: the true and the believed tip frame, the arcs still to execute, what
+    was commanded and what happened."""
+
+    def __init__(self, problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loop,
+                 seed: int) -> None:
+        self.problem, self.plan, self.u, self.loop = problem, plan, u, loop
+        self.scene = problem.scene
+        g_needle, self.g_sensor, g_plan = (np.random.default_rng(s)
+                                           for s in np.random.SeedSequence(seed).spawn(3))
+        self.needle = TrueNeedle(u, self.scene.needle.kappa_max, self.scene.needle.max_length, g_needle)
+        self.replanner = None if loop.open_loop else Replanner(problem, plan, g_plan)
+        self.p, self.R = plan.start_position.copy(), plan.start_rotation.copy()
+        self.pb, self.Rb = self.p.copy(), self.R.copy()
+        self.arcs: list[Arc] = arcs_of_path(plan)
+        self.left = self.arcs[0].length if self.arcs else 0.0
+        self.started = False
+        self.last_arc = self.arcs[0] if self.arcs else Arc(0.0, 0.0, None)
+        self.extended = 0.0
+        self.prefix = Prefix()
+        self.readings = [(self.p.copy(), self.R[:, 2].copy())]
+        self.commanded: list[tuple[float, float, float]] = []
+        self.executed: list[tuple[float, float, float]] = []
+        self.replans: list[Replan] = []
+        self.phi_cmd = self.phi_true = 0.0
+        self.factor = 1.0
+        self.weight = (max(u.sensor_sd, 1e-9) / model_sd(self.scene.needle.kappa_max, u.kappa_noise,
+                                                         u.phi_sd)) ** 2
+        self.depth = 0.0
+        self.next_replan = loop.replan_every
+
+    def run(self) -> Execution:
+        while self.depth < self.scene.needle.max_length - 1e-9:
+            arc = self._current_arc()
+            if arc is None:
                 break
-            arcs, started, left = [Arc(last_arc.kappa, STEP, None)], True, STEP
-            extending += STEP
-        arc = arcs[0]
-        last_arc = arc
-        if not started:
+            self._step(arc)
+            if self.replanner is not None and self.depth >= self.next_replan - 1e-9:
+                self.next_replan += self.loop.replan_every
+                if self.left + sum(a.length for a in self.arcs[1:]) >= MIN_REMAINING:
+                    self._replan()
+        steps = np.array(self.executed).reshape(-1, 3)
+        path = NeedlePath(*merged_segments(steps[:, 0], steps[:, 1], steps[:, 2]),
+                          self.plan.start_position, self.plan.start_rotation)
+        return Execution(path, self.needle.factor, self.needle.kappa_max, self.replans, self.factor)
+
+    def _current_arc(self) -> Arc | None:
+        """The arc to execute next; past the plan's end, the last arc continued (at most EXTEND
+        mm) while the tip still approaches the target; None when the insertion is over."""
+        if not self.arcs:
+            if self.extended >= EXTEND or not _approaching(self.p, self.R, self.scene.target):
+                return None
+            self.arcs, self.started, self.left = [Arc(self.last_arc.kappa, STEP, None)], True, STEP
+            self.extended += STEP
+        arc = self.arcs[0]
+        self.last_arc = arc
+        if not self.started:
             if arc.bend is not None and arc.kappa > 0.0:
-                phi = bevel_angle(arc.bend, Rb)
-                if not same_angle(phi, phi_cmd):
-                    phi_cmd, phi_true = phi, phi + needle.bevel_error()
-            started = True
-        grid = (math.floor(depth / STEP + 1e-9) + 1) * STEP
-        ell = min(left, grid - depth, max_len - depth)
-        if replanner is not None:
-            ell = min(ell, next_replan - depth)
-        k_cmd = min(arc.kappa / f_est, scene.needle.kappa_max)
-        k_true = needle.curvature(k_cmd, depth)
-        mid, _ = arc_apply(pb, Rb, k_cmd * f_est, phi_cmd, ell / 2.0)
-        p, R = arc_apply(p, R, k_true, phi_true, ell)
-        pb, Rb = arc_apply(pb, Rb, k_cmd * f_est, phi_cmd, ell)
-        prefix.add(k_cmd, ell, _tissue_at(problem, mid))
-        commanded.append((k_cmd, phi_cmd, ell))
-        executed.append((k_true, phi_true, ell))
-        readings.append(read_sensor(p, R, u.sensor_sd, g_sensor))
-        depth += ell
-        left -= ell
-        if left <= 1e-9:
-            arcs = arcs[1:]
-            started = False
-            left = arcs[0].length if arcs else 0.0
-        if replanner is not None and depth >= next_replan - 1e-9:
-            next_replan += loop.replan_every
-            if left + sum(a.length for a in arcs[1:]) >= MIN_REMAINING:
-                t0 = time.perf_counter()
-                f_est = fit_factor(f_est, np.array(commanded), np.array([r[0] for r in readings[1:]]),
-                                   plan.start_position, plan.start_rotation, u.sensor_sd)
-                pe, Re = _estimate(commanded, readings, f_est, plan, weight)
-                if np.linalg.norm(pe - pb) <= ON_PLAN and angle_between(Re[:, 2], Rb[:, 2]) <= ON_PLAN:
-                    replans.append(Replan(depth, time.perf_counter() - t0, "on plan"))
-                    continue
-                pb, Rb = pe, Re
-                found = replanner.replan(pb, Rb, prefix, f_est, loop.replan_time - (time.perf_counter() - t0))
-                if found is not None:
-                    arcs, cost = found
-                    started, left = False, arcs[0].length
-                    replans.append(Replan(depth, time.perf_counter() - t0, "new", cost))
-                else:
-                    replans.append(Replan(depth, time.perf_counter() - t0, "kept"))
-    kap, phi, ell = (np.array(c) for c in zip(*executed, strict=True)) if executed else (np.zeros(0),) * 3
-    path = NeedlePath(*merged_segments(kap, phi, ell), plan.start_position, plan.start_rotation)
-    return Execution(path, needle.factor, needle.kappa_max, replans, f_est)
+                phi = bevel_angle(arc.bend, self.Rb)
+                if not same_angle(phi, self.phi_cmd):
+                    self.phi_cmd, self.phi_true = phi, phi + self.needle.bevel_error()
+            self.started = True
+        return arc
+
+    def _step(self, arc: Arc) -> None:
+        """Advance the tip by one step of ``arc``: true needle, belief, sensor reading."""
+        grid = (math.floor(self.depth / STEP + 1e-9) + 1) * STEP
+        ell = min(self.left, grid - self.depth, self.scene.needle.max_length - self.depth)
+        if self.replanner is not None:
+            ell = min(ell, self.next_replan - self.depth)
+        k_cmd = min(arc.kappa / self.factor, self.scene.needle.kappa_max)
+        k_true = self.needle.curvature(k_cmd, self.depth)
+        mid, _ = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell / 2.0)
+        self.p, self.R = arc_apply(self.p, self.R, k_true, self.phi_true, ell)
+        self.pb, self.Rb = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell)
+        self.prefix.add(k_cmd, ell, _tissue_at(self.problem, mid))
+        self.commanded.append((k_cmd, self.phi_cmd, ell))
+        self.executed.append((k_true, self.phi_true, ell))
+        self.readings.append(read_sensor(self.p, self.R, self.u.sensor_sd, self.g_sensor))
+        self.depth += ell
+        self.left -= ell
+        if self.left <= 1e-9:
+            self.arcs = self.arcs[1:]
+            self.started = False
+            self.left = self.arcs[0].length if self.arcs else 0.0
+
+    def _replan(self) -> None:
+        """Estimate factor and tip; keep the plan if the tip is on it, else replan from the estimate."""
+        t0 = time.perf_counter()
+        self.factor = fit_factor(self.factor, np.array(self.commanded),
+                                 np.array([r[0] for r in self.readings[1:]]), self.plan.start_position,
+                                 self.plan.start_rotation, self.u.sensor_sd)
+        pe, Re = _estimate(self.commanded, self.readings, self.factor, self.plan, self.weight)
+        if np.linalg.norm(pe - self.pb) <= ON_PLAN and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN:
+            self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
+            return
+        self.pb, self.Rb = pe, Re
+        budget = self.loop.replan_time - (time.perf_counter() - t0)
+        found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget)
+        if found is None:
+            self.replans.append(Replan(self.depth, time.perf_counter() - t0, "kept"))
+            return
+        self.arcs, cost = found
+        self.started, self.left = False, self.arcs[0].length
+        self.replans.append(Replan(self.depth, time.perf_counter() - t0, "new", cost))
 
 
 def _approaching(p: np.ndarray, R: np.ndarray, target: np.ndarray) -> bool:
