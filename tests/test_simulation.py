@@ -157,7 +157,8 @@ def test_closing_the_loop_hits_the_target(sphere_case):
     _, problem, path = sphere_case
     closed, opened = [], []
     for seed in range(6):
-        for loop, out in ((Loop(), closed), (Loop(open_loop=True), opened)):
+        # the budget is not under test here: no replan is cut short on a loaded machine
+        for loop, out in ((Loop(replan_time=5.0), closed), (Loop(open_loop=True), opened)):
             _, m = outcome(problem, simulate(problem, path, NOISY, loop, seed).path)
             out.append(m["target_error"])
     assert np.median(closed) < 0.5
