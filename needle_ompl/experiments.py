@@ -26,13 +26,13 @@ import functools
 import json
 import math
 import os
-import signal
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from . import jobs
 from .errors import InputError
 from .jobs import Progress, ResultsFile, run_dask, run_local
 
@@ -92,8 +92,7 @@ def check_options(study: Study) -> None:
 
 def refuse_existing(folder: Path, resume: bool) -> None:
     """A study already in ``folder`` continues only with ``--resume``."""
-    if (folder / STUDY).exists() and not resume:
-        raise InputError(str(folder), "", "a study exists here; pass --resume to continue it")
+    jobs.refuse_existing(folder / STUDY, resume, "study")
 
 
 def _scene_for(study: Study, index: int):
@@ -129,16 +128,12 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
 
 
 def _worker_init() -> None:
-    """Ignore Ctrl-C in workers (the parent stops the study), load the numba cache by planning
-    once, and leave without interpreter finalisation (where OMPL's nanobind bindings only print
-    spurious leak reports)."""
-    import atexit
-
+    """A quiet worker (:func:`needle_ompl.jobs.quiet_worker`) with the numba cache loaded by
+    planning once."""
     from .planning import plan
     from .scenes.random_spheres import random_spheres_scene
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    atexit.register(os._exit, 0)
+    jobs.quiet_worker()
     plan(random_spheres_scene(0), "force", "rgrrt", 0.05, 0)
 
 
@@ -161,22 +156,8 @@ def _describe(record: dict[str, Any]) -> str:
 def prepare(study: Study, folder: Path, resume: bool) -> list[tuple[int, str]]:
     """Create or reopen the study folder; the jobs still to run."""
     check_study(study)
-    refuse_existing(folder, resume)
-    folder.mkdir(parents=True, exist_ok=True)
-    spec = folder / STUDY
-    results = study_results(folder)
-    if spec.exists():
-        old = json.loads(spec.read_text())
-        mine = study.to_dict()
-        diff = [k for k in mine if old.get(k) != mine[k]]
-        if diff:
-            raise InputError(str(spec), diff[0], f"differs from this run ({old.get(diff[0])!r} vs "
-                             f"{mine[diff[0]]!r}); use another --out")
-    else:
-        tmp = spec.with_name(f".{STUDY}.tmp")
-        tmp.write_text(json.dumps(study.to_dict(), indent=1) + "\n")
-        tmp.replace(spec)
-    done = {(r["scene"], r["objective"]) for r in results.read(repair=True)}
+    jobs.open_folder(folder / STUDY, study.to_dict(), resume, "study")
+    done = {(r["scene"], r["objective"]) for r in study_results(folder).read(repair=True)}
     return [j for j in study.jobs() if j not in done]
 
 

@@ -24,6 +24,39 @@ Job = tuple[Any, ...]
 """The arguments of one call of a job function (they pickle to the workers)."""
 
 
+def refuse_existing(spec: Path, resume: bool, kind: str) -> None:
+    """A run folder (its definition file ``spec``) already there continues only with --resume."""
+    if spec.exists() and not resume:
+        raise InputError(str(spec.parent), "", f"a {kind} exists here; pass --resume to continue it")
+
+
+def open_folder(spec: Path, definition: dict[str, Any], resume: bool, kind: str) -> None:
+    """Create the run folder with its definition file ``spec``, or reopen it (``resume``) when
+    it holds the same definition; a different one is refused, naming the first field."""
+    refuse_existing(spec, resume, kind)
+    spec.parent.mkdir(parents=True, exist_ok=True)
+    if not spec.exists():
+        tmp = spec.with_name(f".{spec.name}.tmp")
+        tmp.write_text(json.dumps(definition, indent=1) + "\n")
+        tmp.replace(spec)
+        return
+    old = json.loads(spec.read_text())
+    diff = [k for k in definition if old.get(k) != definition[k]]
+    if diff:
+        raise InputError(str(spec), diff[0], f"differs from this run ({old.get(diff[0])!r} vs "
+                         f"{definition[diff[0]]!r}); use another --out")
+
+
+def quiet_worker() -> None:
+    """In a worker process: ignore Ctrl-C (the parent stops the runs) and leave without
+    interpreter finalisation (where OMPL's nanobind bindings only print spurious leak reports)."""
+    import atexit
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    atexit.register(os._exit, 0)
+
+
 class ResultsFile:
     """An append-only file of JSON records, each carrying ``format``: ``record_format``."""
 

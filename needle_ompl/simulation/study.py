@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import math
-import signal
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -31,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..jobs import Progress, ResultsFile, run_dask, run_local
+from ..jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
 from ..path import write_json_atomic
 
 SIMULATION = "simulation.json"
@@ -208,19 +207,15 @@ def _remote_job(sim_dict: dict[str, Any], folder: str, index: int, run: int) -> 
 
 
 def _worker_init() -> None:
-    """Ignore Ctrl-C (the parent stops the runs), skip interpreter finalisation (spurious
-    nanobind leak reports) and load the compiled kernels by simulating once."""
-    import atexit
-    import os
-
+    """A quiet worker (:func:`needle_ompl.jobs.quiet_worker`) with the compiled kernels loaded
+    by simulating once."""
     from ..planning import plan
     from ..problem import NeedleProblem
     from ..scenes.random_spheres import random_spheres_scene
     from .needle import Uncertainty
     from .run import Loop, simulate
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    atexit.register(os._exit, 0)
+    quiet_worker()
     scene = random_spheres_scene(0)
     path = plan(scene, "force", "rgrrt", 0.05, 0).path
     if path is not None:
@@ -230,20 +225,7 @@ def _worker_init() -> None:
 def prepare(sim: Simulation, folder: Path, resume: bool) -> list[tuple[int, int]]:
     """Create or reopen the folder, plan the scenes; the (scene, run) jobs still to run."""
     check(sim)
-    spec = folder / SIMULATION
-    if spec.exists() and not resume:
-        raise InputError(str(folder), "", "a simulation exists here; pass --resume to continue it")
-    folder.mkdir(parents=True, exist_ok=True)
-    if spec.exists():
-        from ..path import read_json
-
-        old, mine = read_json(spec), sim.to_dict()
-        diff = [k for k in mine if old.get(k) != mine[k]]
-        if diff:
-            raise InputError(str(spec), diff[0], f"differs from this run ({old.get(diff[0])!r} vs "
-                             f"{mine[diff[0]]!r}); use another --out")
-    else:
-        write_json_atomic(spec, sim.to_dict())
+    open_folder(folder / SIMULATION, sim.to_dict(), resume, "simulation")
     make_plans(sim, folder)
     done = {(r["scene"], r["run"]) for r in results_file(folder).read(repair=True)}
     return [j for j in sim.jobs() if j not in done]
