@@ -8,11 +8,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from jobfiles import wait_for_lines
 
 from needle_ompl import force
 from needle_ompl.experiments import RESULTS, Study, run_study
@@ -81,22 +81,12 @@ def test_study_summary_matches_an_independent_recount(tmp_path):
     assert json.loads((out / "summary.json").read_text())["force_ratio"] == summary["force_ratio"]
 
 
-def _wait_for_lines(path: Path, n: int, proc: subprocess.Popen, timeout: float = 120) -> None:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if path.exists() and len(path.read_bytes().splitlines()) >= n:
-            return
-        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-        time.sleep(0.05)
-    raise AssertionError(f"{path} did not reach {n} lines")
-
-
 def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     out = tmp_path / "study"
     args = [*CLI, "experiment", "spheres", "--envs", "4", "--time", "0.4", "--workers", "1",
             "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    _wait_for_lines(out / RESULTS, 3, proc)
+    wait_for_lines(out / RESULTS, 3, proc, timeout=120)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     before = (out / RESULTS).read_bytes()
@@ -121,7 +111,7 @@ def test_ctrl_c_keeps_finished_runs_and_exits_130(tmp_path):
             "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
                             preexec_fn=as_foreground_job)
-    _wait_for_lines(out / RESULTS, 2, proc)
+    wait_for_lines(out / RESULTS, 2, proc, timeout=120)
     os.killpg(proc.pid, signal.SIGINT)
     assert proc.wait(timeout=60) == 130
     recs = _records(out)

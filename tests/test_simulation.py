@@ -9,11 +9,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from jobfiles import wait_for_lines
 
 from needle_ompl import force, params
 from needle_ompl.geometry import arc_apply, frame_from_direction
@@ -236,16 +236,6 @@ def _records(folder: Path) -> list[dict]:
     return [json.loads(line) for line in (folder / "results.jsonl").read_text().splitlines()]
 
 
-def _wait_for_lines(path: Path, n: int, proc: subprocess.Popen, timeout: float = 180) -> None:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if path.exists() and len(path.read_bytes().splitlines()) >= n:
-            return
-        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-        time.sleep(0.05)
-    raise AssertionError(f"{path} did not reach {n} lines")
-
-
 SIM = ["simulate", "spheres", "--envs", "1", "--time", "0.5", "--kappa-sd", "0.15", "--sensor-sd", "0.3"]
 
 
@@ -284,7 +274,7 @@ def test_killed_simulation_resumes_without_loss_or_duplicates(tmp_path):
     out = tmp_path / "sim"
     args = [*CLI, *SIM, "--runs", "8", "--workers", "1", "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
-    _wait_for_lines(out / "results.jsonl", 2, proc)
+    wait_for_lines(out / "results.jsonl", 2, proc)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
     before = (out / "results.jsonl").read_bytes()
