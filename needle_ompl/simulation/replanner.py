@@ -104,8 +104,12 @@ class Replanner:
         self.max_length = s.needle.max_length
         frames = plan.frames()
         self.tree = Tree()
-        self.branch_k: list[float] = [0.0]
+        self.branch_k = np.zeros(self.tree.pos.shape[0])
         """Per node: the largest curvature on its branch to the target."""
+        self.reach = self.kappa_max
+        self.grow_key = np.zeros(self.tree.pos.shape[0])
+        """Per node: its cost-to-come if its branch bends at most ``reach``, else inf (the
+        nodes a tree extension of this replan may start from)."""
         p_end, R_end = frames[-1]
         root_R = R_end if problem.free_target_direction else problem.target_rotation
         self.tree.add(s.target, root_R, UNSTARTED, UNSTARTED, 0.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0)
@@ -141,13 +145,24 @@ class Replanner:
         for k in range(count - 1, -1, -1):
             q, Q = arc_apply(p, R, kappa, phi, k * du)
             q_end, Q_end = arc_apply(q, Q, kappa, phi, du)
-            n_r, n_n, c = self.problem.edge_forces(t.n_rot[parent], t.n_norot[parent], t.force[parent],
-                                                   q_end, Q_end, kappa, phi, du)
-            depth = t.depth[parent] + du
-            self.branch_k.append(max(self.branch_k[parent], kappa))
-            parent = t.add(q, Q, n_r, n_n, c, depth if self.problem.length_cost else c, depth, parent,
-                           kappa, phi, du)
+            tracks = self.problem.edge_forces(t.n_rot[parent], t.n_norot[parent], t.force[parent],
+                                              q_end, Q_end, kappa, phi, du)
+            parent = self._add(q, Q, tracks, parent, kappa, phi, du)
         return parent
+
+    def _add(self, p: np.ndarray, R: np.ndarray, tracks: tuple[float, float, float], parent: int,
+             kappa: float, phi: float, ell: float) -> int:
+        """A node at (p, R) whose forward edge (kappa, phi, ell) ends at ``parent``; its index."""
+        t = self.tree
+        n_r, n_n, c = tracks
+        depth = t.depth[parent] + ell
+        j = t.add(p, R, n_r, n_n, c, depth if self.problem.length_cost else c, depth, parent, kappa, phi, ell)
+        if j >= self.branch_k.size:
+            self.branch_k = np.concatenate([self.branch_k, np.zeros(self.branch_k.size)])
+            self.grow_key = np.concatenate([self.grow_key, np.zeros(self.grow_key.size)])
+        self.branch_k[j] = max(self.branch_k[parent], kappa)
+        self.grow_key[j] = t.key[j] if self.branch_k[j] <= self.reach else math.inf
+        return j
 
     def branch_arcs(self, i: int) -> list[Arc]:
         """Forward arcs from node i to the target; continuing nodes merged into one arc."""
@@ -187,7 +202,9 @@ class Replanner:
         deadline = time.perf_counter() + budget
         inserted = prefix.depth
         depth_left = self.max_length - inserted
-        reach = self.kappa_max * min(1.0, factor)
+        reach = self.reach = self.kappa_max * min(1.0, factor)
+        n = self.tree.n
+        self.grow_key[:n] = np.where(self.branch_k[:n] <= reach, self.tree.key[:n], math.inf)
         arcs, fan_p, fan_R = self.fan(p, R, depth_left, reach)
         pre = PrefixEnvelope(*prefix.arrays(factor), self.params).arrays()
         best = self._connect(arcs, fan_p, fan_R, 0, self.tree.n, pre, inserted, depth_left, reach)
@@ -217,7 +234,7 @@ class Replanner:
         t, P = self.tree, self.params
         fi, ni, arc2, cost = connections(
             fan_p, fan_R, arcs[:, 0], arcs[:, 2], t.pos[lo:hi], t.rot[lo:hi], t.n_rot[lo:hi],
-            t.n_norot[lo:hi], t.force[lo:hi], t.depth[lo:hi], np.asarray(self.branch_k[lo:hi]),
+            t.n_norot[lo:hi], t.force[lo:hi], t.depth[lo:hi], self.branch_k[lo:hi],
             hi - lo, self.free_node - lo, self.cone_cos,
             self.target_cone_cos if lo == 0 else self.cone_cos, inserted, depth_left, reach,
             self.kappa_max, P.F_p_rot, P.F_p_norot, P.mu_rot, P.mu_norot, P.f_c, P.is_single,
@@ -266,9 +283,8 @@ class Replanner:
         t, prob = self.tree, self.problem
         ell = self.rng.uniform(2.0, max(2.0, min(40.0, depth_left)))
         q, _ = arc_apply(p, R, self.rng.uniform(0.0, reach), self.rng.uniform(-math.pi, math.pi), ell)
-        key = np.where(np.asarray(self.branch_k) <= reach, t.key[:t.n], math.inf)
-        i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, key, t.depth, t.n, min(key_max, 1e300),
-                                             reach, depth_left, False)
+        i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, self.grow_key, t.depth, t.n,
+                                             min(key_max, 1e300), reach, depth_left, False)
         if i < 0:
             return -1
         ell = min(L, GROW_STEP)
@@ -276,9 +292,6 @@ class Replanner:
         if not (prob.in_bounds(p2) and prob.region.inside(p2)
                 and prob.world.arc_free(t.pos[i], t.rot[i], kappa, phi, -ell, prob.radius, CHECK_SPACING)):
             return -1
-        n_r, n_n, c = prob.edge_forces(t.n_rot[i], t.n_norot[i], t.force[i], t.pos[i], t.rot[i],
-                                       kappa, phi, ell)
-        depth = t.depth[i] + ell
-        self.branch_k.append(max(self.branch_k[i], kappa))
-        return t.add(p2, R2, n_r, n_n, c, depth if prob.length_cost else c, depth, i, kappa, phi, ell)
+        tracks = prob.edge_forces(t.n_rot[i], t.n_norot[i], t.force[i], t.pos[i], t.rot[i], kappa, phi, ell)
+        return self._add(p2, R2, tracks, i, kappa, phi, ell)
 

@@ -166,10 +166,10 @@ class _Insertion:
     def _replan(self) -> None:
         """Estimate factor and tip; keep the plan if the tip is on it, else replan from the estimate."""
         t0 = time.perf_counter()
-        self.factor = fit_factor(self.factor, np.array(self.commanded),
-                                 np.array([r[0] for r in self.readings[1:]]), self.plan.start_position,
-                                 self.plan.start_rotation, self.u.sensor_sd)
-        pe, Re = _estimate(self.commanded, self.readings, self.factor, self.plan, self.weight)
+        steps = np.array(self.commanded)
+        self.factor = fit_factor(self.factor, steps, np.array([r[0] for r in self.readings[1:]]),
+                                 self.plan.start_position, self.plan.start_rotation, self.u.sensor_sd)
+        pe, Re = _estimate(steps, self.readings, self.factor, self.plan, self.weight)
         if np.linalg.norm(pe - self.pb) <= ON_PLAN and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN:
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
@@ -197,15 +197,15 @@ def _tissue_at(problem: NeedleProblem, point: np.ndarray) -> tuple[float, float,
     return tuple(float(x) for x in problem.tissue.values(point[None, :])[0])
 
 
-def _estimate(commanded, readings, factor: float, plan: NeedlePath, weight: float):
-    """The tip frame from the chain and the readings of the last WINDOW mm (:func:`.sensing.fit_tip`)."""
-    steps = np.array(commanded)
+def _estimate(steps: np.ndarray, readings, factor: float, plan: NeedlePath, weight: float):
+    """The tip frame from the chain of the commanded ``steps`` (N, 3) and the readings of the
+    last WINDOW mm (:func:`.sensing.fit_tip`)."""
     k, phi, ell = (np.ascontiguousarray(steps[:, c]) for c in range(3))
     chain, R_chain = trace(k, phi, ell, factor, plan.start_position, plan.start_rotation)
     m, total = 0, 0.0
-    while m < len(commanded) and total + commanded[-1 - m][2] <= WINDOW + 1e-9:
-        total += commanded[-1 - m][2]
+    while m < len(steps) and total + ell[-1 - m] <= WINDOW + 1e-9:
+        total += ell[-1 - m]
         m += 1
     m = max(m, 1)
     points = np.vstack([plan.start_position[None, :], chain])[-(m + 1):]
-    return fit_tip(points, R_chain, readings[-(m + 1):], m == len(commanded), weight)
+    return fit_tip(points, R_chain, readings[-(m + 1):], m == len(steps), weight)
