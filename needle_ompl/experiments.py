@@ -95,12 +95,19 @@ def refuse_existing(folder: Path, resume: bool) -> None:
     jobs.refuse_existing(folder / STUDY, resume, "study")
 
 
-def _scene_for(study: Study, index: int):
-    if study.kind == "spheres":
+def scene_at(scene_file: str | None, seed: int, index: int, protocol: dict[str, Any] | None):
+    """Scene ``index`` of a study or simulation: the random sphere scene of seed ``seed + index``
+    (with ``protocol``'s changes) when ``scene_file`` is None, else that file."""
+    if scene_file is None:
         from .scenes.random_spheres import SphereProtocol, random_spheres_scene
 
-        return random_spheres_scene(study.seed + index, protocol=SphereProtocol.from_dict(study.protocol))
-    return _scene_file(study.scene)
+        return random_spheres_scene(seed + index, protocol=SphereProtocol.from_dict(protocol))
+    return _scene_file(scene_file)
+
+
+def study_scene(study: Study, index: int):
+    """Scene ``index`` of a study."""
+    return scene_at(None if study.kind == "spheres" else study.scene, study.seed, index, study.protocol)
 
 
 @functools.lru_cache(maxsize=4)
@@ -116,7 +123,7 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
     from .planning import plan, plan_to_dict
 
     t0 = time.perf_counter()
-    scene = _scene_for(study, index)
+    scene = study_scene(study, index)
     seed = study.seed + index
     result = plan(scene, objective, study.planner, study.time, seed, study.epsilon)
     body = plan_to_dict(result)

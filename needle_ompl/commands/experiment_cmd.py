@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _report(folder: Path, study=None, records=None) -> int:
-    from ..experiments import load_study
+    from ..experiments import load_study, study_scene
     from ..study_analysis import summarise
     from ..viz.study_figures import study_figures
 
@@ -110,15 +110,7 @@ def _report(folder: Path, study=None, records=None) -> int:
     tmp.write_text(json.dumps(summary, indent=1) + "\n")
     os.replace(tmp, folder / "summary.json")
 
-    def scene_of(index: int):
-        from .. import scene as scene_mod
-        from ..scenes.random_spheres import SphereProtocol, random_spheres_scene
-
-        if study.kind == "spheres":
-            return random_spheres_scene(study.seed + index, protocol=SphereProtocol.from_dict(study.protocol))
-        return scene_mod.load(study.scene)
-
-    figures = study_figures(summary, records, scene_of, folder)
+    figures = study_figures(summary, records, lambda index: study_scene(study, index), folder)
     fr, lr = summary["force_ratio"], summary["length_ratio"]
     line = f"{summary['solved']}/{study.envs} scenes solved by both planners"
     if fr["count"]:

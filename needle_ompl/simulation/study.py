@@ -111,18 +111,9 @@ def check(sim: Simulation) -> None:
 
 def scene_of(sim: Simulation, index: int):
     """Scene ``index`` of the simulation."""
-    if sim.scene == SPHERES:
-        from ..scenes.random_spheres import SphereProtocol, random_spheres_scene
+    from ..experiments import scene_at
 
-        return random_spheres_scene(sim.seed + index, protocol=SphereProtocol.from_dict(sim.protocol))
-    return _scene_file(sim.scene)
-
-
-@functools.lru_cache(maxsize=4)
-def _scene_file(path: str):
-    from .. import scene as scene_mod
-
-    return scene_mod.load(path)
+    return scene_at(None if sim.scene == SPHERES else sim.scene, sim.seed, index, sim.protocol)
 
 
 @functools.lru_cache(maxsize=4)
@@ -138,7 +129,7 @@ def plan_file(folder: Path, index: int) -> Path:
 
 def make_plans(sim: Simulation, folder: Path) -> None:
     """The initial plan of every scene not yet planned (the parent's work, before the runs)."""
-    from ..path import load, read_json
+    from ..path import from_dict, read_json
     from ..planning import plan, plan_to_dict
 
     (folder / PLANS).mkdir(exist_ok=True)
@@ -148,8 +139,8 @@ def make_plans(sim: Simulation, folder: Path) -> None:
             continue
         scene = scene_of(sim, i)
         if sim.plan is not None:
-            load(sim.plan, scene.needle.kappa_max)  # a malformed plan fails here, naming its field
             body = read_json(sim.plan)
+            from_dict(body, sim.plan, scene.needle.kappa_max)  # a malformed plan fails here, naming its field
         else:
             body = plan_to_dict(plan(scene, sim.cost, "rgrrt", sim.time, sim.seed + i))
             if body.get("interrupted"):
@@ -159,10 +150,10 @@ def make_plans(sim: Simulation, folder: Path) -> None:
 
 @functools.lru_cache(maxsize=8)
 def _plan(path: str, kappa_max: float):
-    from ..path import load, read_json
+    from ..path import from_dict, read_json
 
     body = read_json(path)
-    return (load(path, kappa_max) if body.get("segments") else None), body.get("max_force")
+    return (from_dict(body, path, kappa_max) if body.get("segments") else None), body.get("max_force")
 
 
 def run_seed(sim: Simulation, index: int, run: int) -> int:
