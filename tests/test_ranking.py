@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from needle_ompl import ranking
+from needle_ompl.fitting import ranking
 
 
 def naive_tau(true, pred):

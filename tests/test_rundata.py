@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from needle_ompl import gelbench, rundata
 from needle_ompl.errors import InputError
+from needle_ompl.fitting import gelbench, rundata
 from needle_ompl.params import PRESETS
 
 GOOD = {

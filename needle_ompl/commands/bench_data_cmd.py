@@ -1,7 +1,7 @@
 """`needle-ompl bench-data --runs N --seed S --params PARAMS.json --out DIR`: SYNTHETIC runs.
 
 Writes ``N`` gel-phantom insertion runs generated from known parameters (see
-:mod:`needle_ompl.gelbench`) as ``needle-ompl/run`` files that ``needle-ompl fit`` reads as
+:mod:`needle_ompl.fitting.gelbench`) as ``needle-ompl/run`` files that ``needle-ompl fit`` reads as
 they are, plus ``bench-manifest.json`` (the truth, skipped by the loader) and a README.txt.
 The data are synthetic, and every file says so. The folder is built aside and renamed into
 place; an existing DIR is replaced only if it holds a previous bench-data output.
@@ -15,8 +15,9 @@ import os
 import shutil
 from pathlib import Path
 
-from .. import gelbench, params, rundata
+from .. import params
 from ..errors import InputError
+from ..fitting import gelbench, rundata
 from ..path import read_json, write_json_atomic
 
 MANIFEST = "bench-manifest.json"

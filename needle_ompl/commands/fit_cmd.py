@@ -1,7 +1,7 @@
 """`needle-ompl fit DATA --method force|shear --model single|double --out PARAMS.json`.
 
 Fits the force model to insertion runs (``needle-ompl/run`` files or folders of them, see
-:mod:`needle_ompl.rundata`) on a seeded random ``--train-fraction`` of the runs, writes the
+:mod:`needle_ompl.fitting.rundata`) on a seeded random ``--train-fraction`` of the runs, writes the
 parameters in the ``force`` command's parameter-file form (with ``f_shear``), and ranks *all*
 labelled runs by predicted shearing depth: tau_D = 1 - 2 K_D / sum D_ij with its one-sided
 permutation p-value. (The paper prints tau_D = 2 - K_D / sum D_ij, an erratum: that maps
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import fitting, ranking, rundata
 from ..errors import InputError
+from ..fitting import least_squares, ranking, rundata
 from ..path import write_json_atomic
 
 TAU_NOTE = ("tau_D = 1 - 2 K_D / sum D_ij (the paper's printed 2 - K_D / sum D_ij is an erratum); "
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="parameter file to write (JSON)")
     parser.add_argument("--report", metavar="DIR", help="write the figures and report.json here")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--f-shear", type=float, default=fitting.DEFAULT_F_SHEAR,
+    parser.add_argument("--f-shear", type=float, default=least_squares.DEFAULT_F_SHEAR,
                         help="fixed f_shear of shear fits (mN/mm, default 17.6; force fits estimate it)")
     parser.add_argument("--kappa-max", type=float, default=None, help="default: the runs' kappa_max")
     parser.add_argument("--curvature", choices=("commanded", "labelled"), default="commanded",
@@ -106,8 +106,8 @@ def run(args: argparse.Namespace) -> int:
         kw["starts"] = args.starts
     if args.method == "shear":
         kw["f_shear"] = args.f_shear
-    res = fitting.fit(train, args.method, args.model, **kw)
-    pred = fitting.predict_shear_depths(runs, res.params, args.curvature)
+    res = least_squares.fit(train, args.method, args.model, **kw)
+    pred = least_squares.predict_shear_depths(runs, res.params, args.curvature)
     true, p = ranking.labelled_pairs([r.shear_depth for r in runs], pred)
     tr = ranking.permutation_test(true, p, n_permutations=args.permutations, seed=args.seed)
     synthetic = any(r.synthetic for r in runs)
@@ -152,7 +152,7 @@ def _report(args, runs, res, pred, tau, sizes, kw) -> dict[str, Any]:
                                                                r.rotation_time.size if r.rotation_time
                                                                is not None else 0))
     study_kw = {k: v for k, v in kw.items() if k != "seed"}
-    study = fitting.dataset_size_study(runs, [(args.method, args.model)], sizes=sizes,
+    study = least_squares.dataset_size_study(runs, [(args.method, args.model)], sizes=sizes,
                                        repeats=args.study_repeats, seed=args.seed, workers=args.workers,
                                        **study_kw)
     out = Path(args.report)
@@ -160,9 +160,9 @@ def _report(args, runs, res, pred, tau, sizes, kw) -> dict[str, Any]:
     synthetic = any(r.synthetic for r in runs)
     depth_show = float(pred[runs.index(show)])
     lab_mask = np.array([r.shear_depth is not None for r in runs])
+    forces = least_squares.predict_forces(show, res.params, args.curvature)
     files = [
-        fit_figures.model_forces(show, [(label, fitting.predict_forces(show, res.params, args.curvature),
-                                         depth_show)], out / "model_forces.png"),
+        fit_figures.model_forces(show, [(label, forces, depth_show)], out / "model_forces.png"),
         fit_figures.correlation([(label, np.array([r.shear_depth for r in runs], float)[lab_mask],
                                   pred[lab_mask], train[lab_mask], tau)], out / "correlation.png", synthetic),
         fit_figures.multifit_tau(study.sizes, {label: study.quartiles(label)}, out / "multifit_tau.png",

@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..rundata import Run  # noqa: E402
+from ..fitting.rundata import Run  # noqa: E402
 
 COLORS = {"force-single": "tab:blue", "force-double": "tab:orange", "shear-single": "tab:green",
           "shear-double": "tab:red"}

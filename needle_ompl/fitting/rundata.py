@@ -49,9 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .path import read_json, write_json_atomic
-from .validate import mapping, no_unknown_keys, number, require
+from ..errors import InputError
+from ..path import read_json, write_json_atomic
+from ..validate import mapping, no_unknown_keys, number, require
 
 RUN_FORMAT = "needle-ompl/run"
 MANIFEST_FORMAT = "needle-ompl/bench-manifest"

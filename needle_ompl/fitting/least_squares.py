@@ -48,9 +48,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import force
-from .errors import InputError
-from .params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION, ForceParams
+from .. import force
+from ..errors import InputError
+from ..params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION, ForceParams
 from .rundata import Run, common_kappa_max
 
 DEFAULT_F_SHEAR = 17.6

@@ -31,9 +31,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from . import force
-from .errors import InputError
-from .params import ForceParams
+from .. import force
+from ..errors import InputError
+from ..params import ForceParams
 from .rundata import DEFAULT_ROTATION_THRESHOLD, MANIFEST_FORMAT, Run, Segment
 
 SYNTHETIC_NOTE = "SYNTHETIC data from needle-ompl bench-data (known parameters), not measurements"
