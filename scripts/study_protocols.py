@@ -49,8 +49,8 @@ def run_variant(name: str, envs: int, budget: float, workers: int, out: Path) ->
 
 def ratios(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     """(force ratios, length ratios) at the end, as the study summary computes them."""
-    from needle_ompl.experiments import study_results
-    from needle_ompl.study_analysis import pairs, ratios_at
+    from needle_ompl.studies.analysis import pairs, ratios_at
+    from needle_ompl.studies.experiments import study_results
 
     fr, lr = ratios_at(pairs(study_results(folder).read()), math.inf)
     return np.array(fr), np.array(lr)

@@ -15,10 +15,10 @@ import pytest
 from jobfiles import wait_for_lines
 
 from needle_ompl import force
-from needle_ompl.experiments import RESULTS, Study, run_study
 from needle_ompl.params import resolve
 from needle_ompl.path import from_dict
-from needle_ompl.study_analysis import best_at, summarise
+from needle_ompl.studies.analysis import best_at, summarise
+from needle_ompl.studies.experiments import RESULTS, Study, run_study
 from needle_ompl.viz.browser import as_foreground_job
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]

@@ -17,9 +17,9 @@ from plancheck import check_plan
 
 from needle_ompl import planning
 from needle_ompl.errors import InputError
-from needle_ompl.experiments import Study, run_study
 from needle_ompl.geometry import arc_points
 from needle_ompl.scenes.random_spheres import SphereProtocol, random_spheres_scene
+from needle_ompl.studies.experiments import Study, run_study
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 VARIANTS = [SphereProtocol(), SphereProtocol(insertion_cone=0.2), SphereProtocol(target_direction="free"),

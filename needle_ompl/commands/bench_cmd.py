@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .. import scene as scene_mod
-    from ..benchmark import benchmark_scene, to_database
+    from ..studies.benchmark import benchmark_scene, to_database
 
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     known = plugins.names("planners")

@@ -43,8 +43,8 @@ CHEST_CT = "chest-ct"
 def _materialised_chest_ct(args: argparse.Namespace) -> str:
     """The shipped chest-CT scene, materialised in ``DIR/chest_ct`` with its segmentation (after
     the checks that would refuse the study, so a refused study writes nothing)."""
-    from ..experiments import Study, check_options, refuse_existing
     from ..scenes.chest_ct import materialise
+    from ..studies.experiments import Study, check_options, refuse_existing
 
     out = Path(args.out)
     check_options(Study("scene", args.runs, args.time, args.seed, args.planner, args.epsilon))
@@ -75,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..experiments import Study, run_study
+    from ..studies.experiments import Study, run_study
 
     if args.study == "report":
         return _report(Path(args.dir))
@@ -98,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _report(folder: Path, study=None, records=None) -> int:
-    from ..experiments import load_study, study_scene
-    from ..study_analysis import summarise
+    from ..studies.analysis import summarise
+    from ..studies.experiments import load_study, study_scene
     from ..viz.study_figures import study_figures
 
     if study is None:

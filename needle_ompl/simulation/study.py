@@ -10,7 +10,7 @@ random sphere scenes of the paper's protocol with seeds ``seed + i``), the scene
   of a scene executes the same plan and a resumed simulation continues the same experiment. A
   plan already there is executed as it is: copying another simulation's ``plans/`` into a new
   folder runs the same plans another way (open loop, other noise);
-- ``results.jsonl``: one record per finished run (:class:`needle_ompl.jobs.ResultsFile`);
+- ``results.jsonl``: one record per finished run (:class:`needle_ompl.studies.jobs.ResultsFile`);
 - ``summary.json``: :func:`summarise` of the records (rewritten at the end, also after Ctrl-C).
 
 Run r of scene i draws its needle, sensor and replanner noise from seed
@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
 from ..path import write_json_atomic
+from ..studies.jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
 
 SIMULATION = "simulation.json"
 RESULTS = "results.jsonl"
@@ -111,7 +111,7 @@ def check(sim: Simulation) -> None:
 
 def scene_of(sim: Simulation, index: int):
     """Scene ``index`` of the simulation."""
-    from ..experiments import scene_at
+    from ..studies.experiments import scene_at
 
     return scene_at(None if sim.scene == SPHERES else sim.scene, sim.seed, index, sim.protocol)
 
@@ -198,7 +198,7 @@ def _remote_job(sim_dict: dict[str, Any], folder: str, index: int, run: int) -> 
 
 
 def _worker_init() -> None:
-    """A quiet worker (:func:`needle_ompl.jobs.quiet_worker`) with the compiled kernels loaded
+    """A quiet worker (:func:`needle_ompl.studies.jobs.quiet_worker`) with the compiled kernels loaded
     by simulating once."""
     from ..planning import plan
     from ..problem import NeedleProblem

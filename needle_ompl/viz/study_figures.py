@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as sps
 
-from ..study_analysis import pairs, ratios_at
+from ..studies.analysis import pairs, ratios_at
 from .figures import _figure, projections_figure, save
 
 

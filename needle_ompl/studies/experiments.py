@@ -13,7 +13,7 @@ Files in the study folder:
 - ``study.json``: the study's definition (kind, envs, time, seed, planner, scene, protocol); ``--resume``
   refuses a folder made by a different definition;
 - ``results.jsonl``: one JSON record per finished (scene, objective) run
-  (:class:`needle_ompl.jobs.ResultsFile`: an interrupted study loses no finished run). Runs cut
+  (:class:`needle_ompl.studies.jobs.ResultsFile`: an interrupted study loses no finished run). Runs cut
   short by an interrupt are never recorded.
 
 Runs go to local worker processes (spawn; default one per core) or, with ``scheduler``, to a
@@ -32,8 +32,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from ..errors import InputError
 from . import jobs
-from .errors import InputError
 from .jobs import Progress, ResultsFile, run_dask, run_local
 
 OBJECTIVES = ("force", "length")
@@ -71,8 +71,8 @@ def check_study(study: Study) -> None:
     if study.kind == "scene":
         if study.scene is None:
             raise InputError("--scene", "", "a scene study needs a scene file")
-        from . import scene as scene_mod
-        from .tissue_field import field_for
+        from .. import scene as scene_mod
+        from ..tissue_field import field_for
 
         # validate once, in the parent, which also builds the scene's cached fields (collision,
         # tissue) so that the workers memory-map them instead of each computing its own
@@ -99,7 +99,7 @@ def scene_at(scene_file: str | None, seed: int, index: int, protocol: dict[str, 
     """Scene ``index`` of a study or simulation: the random sphere scene of seed ``seed + index``
     (with ``protocol``'s changes) when ``scene_file`` is None, else that file."""
     if scene_file is None:
-        from .scenes.random_spheres import SphereProtocol, random_spheres_scene
+        from ..scenes.random_spheres import SphereProtocol, random_spheres_scene
 
         return random_spheres_scene(seed + index, protocol=SphereProtocol.from_dict(protocol))
     return _scene_file(scene_file)
@@ -113,14 +113,14 @@ def study_scene(study: Study, index: int):
 @functools.lru_cache(maxsize=4)
 def _scene_file(path: str):
     """A scene file read once per worker (scenes are immutable; runs differ only by seed)."""
-    from . import scene as scene_mod
+    from .. import scene as scene_mod
 
     return scene_mod.load(path)
 
 
 def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
     """Plan one (scene, objective) run and return its record (runs in a worker)."""
-    from .planning import plan, plan_to_dict
+    from ..planning import plan, plan_to_dict
 
     t0 = time.perf_counter()
     scene = study_scene(study, index)
@@ -135,10 +135,10 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
 
 
 def _worker_init() -> None:
-    """A quiet worker (:func:`needle_ompl.jobs.quiet_worker`) with the numba cache loaded by
+    """A quiet worker (:func:`needle_ompl.studies.jobs.quiet_worker`) with the numba cache loaded by
     planning once."""
-    from .planning import plan
-    from .scenes.random_spheres import random_spheres_scene
+    from ..planning import plan
+    from ..scenes.random_spheres import random_spheres_scene
 
     jobs.quiet_worker()
     plan(random_spheres_scene(0), "force", "rgrrt", 0.05, 0)

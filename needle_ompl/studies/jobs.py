@@ -1,6 +1,6 @@
 """Long runs of many independent jobs: an append-only record file, local workers or Dask.
 
-Used by the planner studies (:mod:`needle_ompl.experiments`) and the closed-loop simulations
+Used by the planner studies (:mod:`needle_ompl.studies.experiments`) and the closed-loop simulations
 (:mod:`needle_ompl.simulation.study`). The parent process alone writes the record file, one
 JSON line per finished job, written whole and fsync'ed, so an interrupt (Ctrl-C, kill) loses no
 finished job; a torn last line is cut off on resume and the job it held is redone.
@@ -18,7 +18,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
+from ..errors import InputError
 
 Job = tuple[Any, ...]
 """The arguments of one call of a job function (they pickle to the workers)."""

@@ -18,10 +18,10 @@ from pathlib import Path
 from ompl import tools as ot
 from ompl import util as ou
 
-from . import plugins
-from .planning import seed_ompl
-from .problem import NeedleProblem
-from .scene import Scene
+from .. import plugins
+from ..planning import seed_ompl
+from ..problem import NeedleProblem
+from ..scene import Scene
 
 EXTRA_COLUMNS = {
     "max_force": "max force REAL",
@@ -59,7 +59,7 @@ def _metrics(planner) -> dict[str, str]:
 def benchmark_scene(scene: Scene, planners: Sequence[str], runs: int, time_limit: float, log: Path,
                     objective: str = "force", seed: int = 0, epsilon: float = 1e-4) -> BenchmarkResult:
     """Benchmark ``planners`` on one scene and write an enriched OMPL log file."""
-    from .planners.bottleneck import BottleneckPlanner
+    from ..planners.bottleneck import BottleneckPlanner
 
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     seed_ompl(seed)
