@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from needle_ompl.fitting import gelbench, least_squares, ranking
+from needle_ompl.fitting import dataset_study, force_fit, gelbench, methods, ranking, shear_fit
 from needle_ompl.params import ForceParams
 from needle_ompl.viz import fit_figures
 
@@ -69,17 +69,17 @@ def main() -> None:
     fits = {}
     print("| model | time (s) | " + " | ".join(NAMES) + " | tau_D | p |")
     print("|---|---|" + "---|" * (len(NAMES) + 2))
-    truth_depths = least_squares.predict_shear_depths(runs, TRUTH)
+    truth_depths = shear_fit.predict_shear_depths(runs, TRUTH)
     tau_truth = ranking.tau_d(*ranking.labelled_pairs(labels, truth_depths))
     print("| truth | | " + " | ".join(f"{getattr(TRUTH, k):.4g}" for k in NAMES) + f" | {tau_truth:.3f} | |")
-    for method, model in least_squares.STUDY_SPECS:
+    for method, model in dataset_study.STUDY_SPECS:
         label = f"{method}-{model}"
         times, res = [], None
         for _ in range(3):
-            res = least_squares.fit(train, method, model)
+            res = methods.fit(train, method, model)
             times.append(res.seconds)
         fits[label] = res
-        pred = least_squares.predict_shear_depths(runs, res.params)
+        pred = shear_fit.predict_shear_depths(runs, res.params)
         tr = ranking.permutation_test(*ranking.labelled_pairs(labels, pred), seed=args.seed)
         t = statistics.median(times)
         print(f"| {label} | {t:.3f} | " + " | ".join(f"{getattr(res.params, k):.4g}" for k in NAMES)
@@ -92,9 +92,9 @@ def main() -> None:
             print(f"  {label}: " + "; ".join(res.active_bounds))
 
     sizes = None if args.sizes == "all" else [int(x) for x in args.sizes.split(",")]
-    study = least_squares.dataset_size_study(runs, least_squares.STUDY_SPECS, sizes=sizes,
+    study = dataset_study.dataset_size_study(runs, dataset_study.STUDY_SPECS, sizes=sizes,
                                              repeats=args.repeats, seed=args.seed, workers=args.workers)
-    n_fits = len(study.sizes) * args.repeats * len(least_squares.STUDY_SPECS)
+    n_fits = len(study.sizes) * args.repeats * len(dataset_study.STUDY_SPECS)
     print(f"\ndataset-size study: {n_fits} fits (sizes {study.sizes[0]}..{study.sizes[-1]}, {args.repeats} "
           f"each, 4 models) in {study.seconds:.1f} s on {args.workers} workers\n")
     show = [d for d in (1, 2, 4, 8, 12, 16, 20, 25, 30) if d in study.sizes] + [study.sizes[-1]]
@@ -118,8 +118,8 @@ def main() -> None:
 
     duty_runs = [r for r in train if any(s.rotation == "duty-cycled" for s in r.segments) and r.shear_depth]
     shown = duty_runs[0] if duty_runs else train[0]
-    curves = [(k, least_squares.predict_forces(shown, fits[k].params),
-               float(least_squares.predict_shear_depths([shown], fits[k].params)[0]))
+    curves = [(k, force_fit.predict_forces(shown, fits[k].params),
+               float(shear_fit.predict_shear_depths([shown], fits[k].params)[0]))
               for k in ("force-single", "force-double")]
     fit_figures.model_forces(shown, curves, docs / "fit_model_forces.png")
     lab = np.isfinite(labels)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from needle_ompl import force
-from needle_ompl.fitting import gelbench, least_squares, ranking
+from needle_ompl.fitting import dataset_study, force_fit, gelbench, least_squares, methods, ranking, shear_fit
 from needle_ompl.fitting.rundata import Run, Segment
 from needle_ompl.params import ForceParams
 
@@ -47,7 +47,7 @@ def test_vectorised_insertion_force_matches_distal_forces(seed):
     rng = np.random.default_rng(seed)
     for _ in range(10):
         run, p = random_run(rng), random_params(rng)
-        design = least_squares.ForceDesign([run, run])
+        design = force_fit.ForceDesign([run, run])
         for track in ("rot", "norot"):
             F, mu = p.track(track)
             A, B = design.unit_terms(mu)
@@ -61,8 +61,8 @@ def test_closed_form_shear_depth_matches_root_finding(seed):
     rng = np.random.default_rng(100 + seed)
     runs = [random_run(rng) for _ in range(25)]
     for p in (random_params(rng) for _ in range(4)):
-        got = least_squares.predict_shear_depths(runs, p)
-        _, peak = least_squares.ShearDesign(runs, 0.02, p.model).depths(least_squares.values_of(p), p.f_shear)
+        got = shear_fit.predict_shear_depths(runs, p)
+        _, peak = shear_fit.ShearDesign(runs, 0.02, p.model).depths(least_squares.values_of(p), p.f_shear)
         for run, g, pk in zip(runs, got, peak, strict=True):
             want = force.shear_depth(run.curvature(), run.length, p, p.f_shear)
             assert (math.isinf(g) if want is None else g == pytest.approx(want, abs=1e-7))
@@ -98,12 +98,12 @@ def test_bench_shearing_agrees_with_force_shear_depth_without_duty_cycling():
 
 
 def _tau(runs, params):
-    pred = least_squares.predict_shear_depths(runs, params)
+    pred = shear_fit.predict_shear_depths(runs, params)
     return ranking.tau_d(*ranking.labelled_pairs([r.shear_depth for r in runs], pred))
 
 
 def test_force_fit_recovers_double_parameters(low_noise_runs):
-    res = least_squares.fit(low_noise_runs[:12], "force", "double")
+    res = methods.fit(low_noise_runs[:12], "force", "double")
     got = res.params
     for name in ("F_p_rot", "F_p_norot", "mu_rot", "mu_norot", "f_c"):
         assert getattr(got, name) == pytest.approx(getattr(TRUTH, name), rel=0.05), name
@@ -115,13 +115,13 @@ def test_force_fit_recovers_double_parameters(low_noise_runs):
 def test_force_fit_recovers_single_parameters():
     truth = ForceParams.single(0.02, 120.0, 0.3, 30.0, 12.0)
     runs = gelbench.generate(truth, 12, 3, LOW_NOISE)
-    got = least_squares.fit(runs, "force", "single").params
+    got = methods.fit(runs, "force", "single").params
     for name in ("F_p", "mu", "f_c", "f_shear"):
         assert getattr(got, name) == pytest.approx(getattr(truth, name), rel=0.05), name
 
 
 def test_f_shear_of_a_force_fit_is_the_mean_peak_at_the_labels(low_noise_runs):
-    got = least_squares.fit(low_noise_runs[:6], "force", "single").params
+    got = methods.fit(low_noise_runs[:6], "force", "single").params
     peaks = [force.shape_cost(*force.prefix(r.curvature(), r.length, r.shear_depth), got)
              for r in low_noise_runs[:6] if r.shear_depth is not None]
     assert got.f_shear == pytest.approx(np.mean(peaks))
@@ -129,8 +129,8 @@ def test_f_shear_of_a_force_fit_is_the_mean_peak_at_the_labels(low_noise_runs):
 
 @pytest.mark.parametrize("model", ["single", "double"])
 def test_shear_fit_ranks_well(low_noise_runs, model):
-    res = least_squares.fit(low_noise_runs[:12], "shear", model)
-    assert res.params.f_shear == least_squares.DEFAULT_F_SHEAR
+    res = methods.fit(low_noise_runs[:12], "shear", model)
+    assert res.params.f_shear == shear_fit.DEFAULT_F_SHEAR
     assert _tau(low_noise_runs, res.params) >= 0.9
 
 
@@ -138,14 +138,14 @@ def test_constraints_hold_when_the_data_would_break_them():
     wrong = ForceParams.double(0.02, 170.0, 80.0, 0.30, 0.15, 48.0, 12.0)   # rot > norot
     runs = gelbench.generate(wrong, 10, 9, LOW_NOISE)
     for method in ("force", "shear"):
-        p = least_squares.fit(runs, method, "double").params
+        p = methods.fit(runs, method, "double").params
         assert min(p.F_p_rot, p.mu_rot, p.f_c) > 0
         assert p.F_p_rot <= p.F_p_norot and p.mu_rot <= p.mu_norot
 
 
 def test_never_shearing_stand_in_is_finite_and_continuous():
     run = random_run(np.random.default_rng(1))
-    design = least_squares.ShearDesign([run], 0.02, "single")
+    design = shear_fit.ShearDesign([run], 0.02, "single")
     v = least_squares.values_of(ForceParams.single(0.02, 50.0, 0.2, 20.0))
     peak = design.depths(v, 1.0)[1][0]
     below, above = design.stand_in(v, peak * 1.0001)[0], design.stand_in(v, peak * 0.9999)[0]
@@ -154,11 +154,11 @@ def test_never_shearing_stand_in_is_finite_and_continuous():
 
 
 def test_dataset_size_study_shapes(low_noise_runs):
-    res = least_squares.dataset_size_study(low_noise_runs[:8], [("force", "single"), ("shear", "single")],
+    res = dataset_study.dataset_size_study(low_noise_runs[:8], [("force", "single"), ("shear", "single")],
                                      sizes=[1, 3], repeats=2, workers=1)
     assert res.sizes == (1, 3) and set(res.tau) == {"force-single", "shear-single"}
     assert res.tau["force-single"].shape == (2, 2) and np.all(np.isfinite(res.tau["shear-single"]))
-    assert least_squares.study_subsets(8, [3], 2, 0)[0][1].size == 3
+    assert dataset_study.study_subsets(8, [3], 2, 0)[0][1].size == 3
 
 
 def test_active_bounds_are_reported():

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..fitting import least_squares, ranking, rundata
+from ..fitting import dataset_study, force_fit, least_squares, methods, ranking, rundata, shear_fit
 from ..path import write_json_atomic
 
 TAU_NOTE = ("tau_D = 1 - 2 K_D / sum D_ij (the paper's printed 2 - K_D / sum D_ij is an erratum); "
@@ -34,16 +34,16 @@ TAU_NOTE = ("tau_D = 1 - 2 K_D / sum D_ij (the paper's printed 2 - K_D / sum D_i
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", nargs="+", help="run files (needle-ompl/run JSON) or folders of them")
-    parser.add_argument("--method", required=True, choices=("force", "shear"),
+    parser.add_argument("--method", required=True, choices=methods.METHODS,
                         help="fit on measured insertion force or on labelled shearing depth")
-    parser.add_argument("--model", required=True, choices=("single", "double"))
+    parser.add_argument("--model", required=True, choices=least_squares.MODELS)
     parser.add_argument("--train-fraction", type=float, default=1.0,
                         help="fraction of the runs to fit on, drawn with --seed (default 1: all)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     parser.add_argument("--out", required=True, help="parameter file to write (JSON)")
     parser.add_argument("--report", metavar="DIR", help="write the figures and report.json here")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--f-shear", type=float, default=least_squares.DEFAULT_F_SHEAR,
+    parser.add_argument("--f-shear", type=float, default=shear_fit.DEFAULT_F_SHEAR,
                         help="fixed f_shear of shear fits (mN/mm, default 17.6; force fits estimate it)")
     parser.add_argument("--kappa-max", type=float, default=None, help="default: the runs' kappa_max")
     parser.add_argument("--curvature", choices=("commanded", "labelled"), default="commanded",
@@ -106,8 +106,8 @@ def run(args: argparse.Namespace) -> int:
         kw["starts"] = args.starts
     if args.method == "shear":
         kw["f_shear"] = args.f_shear
-    res = least_squares.fit(train, args.method, args.model, **kw)
-    pred = least_squares.predict_shear_depths(runs, res.params, args.curvature)
+    res = methods.fit(train, args.method, args.model, **kw)
+    pred = shear_fit.predict_shear_depths(runs, res.params, args.curvature)
     true, p = ranking.labelled_pairs([r.shear_depth for r in runs], pred)
     tr = ranking.permutation_test(true, p, n_permutations=args.permutations, seed=args.seed)
     synthetic = any(r.synthetic for r in runs)
@@ -152,7 +152,7 @@ def _report(args, runs, res, pred, tau, sizes, kw) -> dict[str, Any]:
                                                                r.rotation_time.size if r.rotation_time
                                                                is not None else 0))
     study_kw = {k: v for k, v in kw.items() if k != "seed"}
-    study = least_squares.dataset_size_study(runs, [(args.method, args.model)], sizes=sizes,
+    study = dataset_study.dataset_size_study(runs, [(args.method, args.model)], sizes=sizes,
                                        repeats=args.study_repeats, seed=args.seed, workers=args.workers,
                                        **study_kw)
     out = Path(args.report)
@@ -160,7 +160,7 @@ def _report(args, runs, res, pred, tau, sizes, kw) -> dict[str, Any]:
     synthetic = any(r.synthetic for r in runs)
     depth_show = float(pred[runs.index(show)])
     lab_mask = np.array([r.shear_depth is not None for r in runs])
-    forces = least_squares.predict_forces(show, res.params, args.curvature)
+    forces = force_fit.predict_forces(show, res.params, args.curvature)
     files = [
         fit_figures.model_forces(show, [(label, forces, depth_show)], out / "model_forces.png"),
         fit_figures.correlation([(label, np.array([r.shear_depth for r in runs], float)[lab_mask],

@@ -3,7 +3,10 @@
 - :mod:`.rundata`: the insertion-run format (``needle-ompl/run``): commanded segments with their
   rotation state, force samples by depth, labelled shearing depth; loading and validation.
 - :mod:`.gelbench`: SYNTHETIC gel-phantom runs generated from known parameters.
-- :mod:`.least_squares`: the fits by insertion force and by labelled shearing depth
-  (trust-region reflective least squares) and the dataset-size study.
+- :mod:`.least_squares`: what the fits share: parameters in log space, bounds, the TRF solve.
+- :mod:`.force_fit`: the fit by measured insertion force (and ``f_shear`` from the labels).
+- :mod:`.shear_fit`: the fit by labelled shearing depth (closed-form predicted depths).
+- :mod:`.methods`: :func:`~.methods.fit`, the fit a command names by method and model.
 - :mod:`.ranking`: the similarity-weighted Kendall tau_D and its permutation p-value.
+- :mod:`.dataset_study`: tau_D against the fitting-set size (the paper's fig:multifit-tau).
 """
