@@ -53,7 +53,7 @@ TISSUE = "7:0.25:45,5+6:0.12:15"  # chest wall (label 7), lungs (5, 6)
 def chest_segmentation():
     import slicerio
 
-    from needle_ompl.anatomy.structures import read_segmentation
+    from needle_ompl.anatomy.reading import read_segmentation
 
     return read_segmentation(Path(slicerio.__file__).parent / "data" / "Segmentation.seg.nrrd")
 

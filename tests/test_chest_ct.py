@@ -143,7 +143,7 @@ def test_vessels_command_adds_a_layer_and_keeps_every_segment(tmp_path, capsys):
     expected = vessel_mask(hu.astype(float), _slicerio_masks(before, ["right lung", "left lung"]))
     assert np.array_equal(after["voxels"][1] == 1, expected)
     assert 100 < expected.sum() < 1000  # 294 at the defaults
-    from needle_ompl.anatomy.structures import read_segmentation
+    from needle_ompl.anatomy.reading import read_segmentation
 
     names = read_segmentation(out).names()  # the project reads it back by name too
     assert names[-1] == "vessels" and names[:n] == [s["name"] for s in before["segments"]]

@@ -16,7 +16,7 @@ import umsgpack
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy.label_map import write_nifti
-from needle_ompl.anatomy.structures import read_segmentation
+from needle_ompl.anatomy.reading import read_segmentation
 from needle_ompl.errors import InputError
 from needle_ompl.viz import anatomy_colours, colours, image_planes, meshcat_anatomy, meshcat_scene, static
 

@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from .field_cache import FieldCache, content_hash
-from .structures import Box, Segmentation, Structure, read_segmentation, source_files
+from .grid import Box
+from .reading import read_segmentation, source_files
+from .structures import Segmentation, Structure
 
 
 def open_segmentation(path: Path, label_names: Path | None, cache: FieldCache) -> Segmentation:

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .structures import Box, Segmentation, Structure
+from .grid import Box
+from .structures import Segmentation, Structure
 
 SUFFIXES = (".nii.gz", ".nii")
 

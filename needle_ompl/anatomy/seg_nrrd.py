@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .structures import Box, Segmentation, Structure
+from .grid import Box
+from .structures import Segmentation, Structure
 
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 

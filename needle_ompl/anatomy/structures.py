@@ -1,25 +1,17 @@
-"""Named anatomical structures on one voxel grid, from any of the segmentations users have.
+"""Named anatomical structures on one voxel grid: what every segmentation reader returns.
 
-:func:`read_segmentation` reads, telling them apart by content:
-
-- a label map (NIfTI, NRRD, or a DICOM series folder): one structure per label value present,
-  named by a names file when one is given (:mod:`.label_names`), else by its number;
-- a 3D Slicer segmentation ``.seg.nrrd`` (:mod:`.seg_nrrd`): its segments, with names, label
-  values, colours and layers (overlapping segments live in separate layers);
-- a folder of one binary NIfTI mask per structure, as TotalSegmentator writes it
-  (:mod:`.mask_folder`): the structure is the file stem (``aorta.nii.gz`` -> ``aorta``).
-
-A :class:`Segmentation` holds the grid (4x4 voxel-centre index -> RAS mm affine, shape) and
-its :class:`Structure` list, and loads voxels lazily: a structure's mask is read when asked
-for, optionally only inside an index box, so a folder of a hundred CT-sized masks costs only
-the masks a scene uses.
+A :class:`Segmentation` (:func:`needle_ompl.anatomy.reading.read_segmentation`) holds the grid
+(4x4 voxel-centre index -> RAS mm affine, shape) and its :class:`Structure` list, and loads
+voxels lazily: a structure's mask is read when asked for, optionally only inside an index box,
+so a folder of a hundred CT-sized masks costs only the masks a scene uses. The readers
+(:mod:`.label_map`, :mod:`.seg_nrrd`, :mod:`.mask_folder`) build it; this module imports none
+of them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -103,61 +95,3 @@ class Segmentation:
     @property
     def spacing(self) -> np.ndarray:
         return np.linalg.norm(self.affine[:3, :3], axis=0)
-
-
-def source_files(path: str | Path) -> list[Path]:
-    """The files whose bytes make up the segmentation at ``path`` (a folder: its files)."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(str(path), "", "no such file or folder")
-    if path.is_dir():
-        return sorted(f for f in path.iterdir() if f.is_file())
-    return [path]
-
-
-def read_segmentation(path: str | Path, label_names: str | Path | None = None) -> Segmentation:
-    """Any of the four inputs of the module docstring, in the RAS world frame."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(str(path), "", "no such file or folder")
-    if path.is_dir():
-        from .dicom_series import is_dicom_folder
-
-        if not is_dicom_folder(path):
-            if label_names is not None:
-                raise InputError("--label-names", "", f"{path} is a folder of masks: its file names "
-                                 "are the structure names")
-            from .mask_folder import read_mask_folder
-
-            return read_mask_folder(path)
-    elif path.name.lower().endswith(".seg.nrrd"):
-        if label_names is not None:
-            raise InputError("--label-names", "", f"{path} names its own segments")
-        from .seg_nrrd import read_seg_nrrd
-
-        return read_seg_nrrd(path)
-    return label_map_segmentation(path, label_names)
-
-
-def label_map_segmentation(path: Path, label_names: str | Path | None = None) -> Segmentation:
-    """A label map as structures: one per label value present but 0 (background)."""
-    from .label_map import read_label_map
-    from .label_names import read_label_names
-
-    names = read_label_names(label_names) if label_names is not None else {}
-    lm = read_label_map(path)
-    present = lm.present_labels()
-    unknown = sorted(set(names) - set(present) - {0})
-    if unknown and label_names is not None:
-        raise InputError(str(label_names), str(unknown[0]), f"label {unknown[0]} is not in {path} "
-                         f"(present: {present})")
-    if present == [0]:
-        raise InputError(str(path), "data", "every voxel is 0: the label map has no structures")
-    structures = tuple(Structure(names[v].name if v in names else str(v), v, 0,
-                                 names[v].colour if v in names else None)
-                       for v in present if v != 0)
-
-    def layer(index: int, box: Box | None) -> np.ndarray:
-        return lm.data if box is None else lm.data[box]
-
-    return Segmentation(str(path), lm.affine, tuple(lm.data.shape), structures, layer, "label map")
