@@ -438,9 +438,13 @@ def colourbar_png(scale: ColourScale, height: int = 720) -> tuple[bytes, float]:
     return _png(img), width / height
 
 
+Swatch = tuple[str, tuple[int, int, int]]
+"""A legend row: name and colour (RGB 0-255)."""
+
+
 def legend_png(entries: Sequence[tuple[str, tuple[int, int, int], str]],
                notes: Sequence[str] = (), row: int = 44,
-               swatches: Sequence[tuple[str, tuple[int, int, int]]] = ()) -> tuple[bytes, float]:
+               swatches: Sequence[Swatch] = ()) -> tuple[bytes, float]:
     """A legend of plans (label, identity colour, detail line; two rows each), then swatches
     (name, colour; one row each: the anatomy's structures), then notes; (PNG, aspect)."""
     from PIL import Image, ImageDraw

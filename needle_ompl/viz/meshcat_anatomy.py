@@ -1,7 +1,8 @@
 """Meshcat drawing of anatomy: segmentation structures in their colours, image slices.
 
-Registers the :class:`~needle_ompl.anatomy.obstacle.SegmentationObstacle` drawer of
-:mod:`needle_ompl.viz.meshcat_scene` (which imports this module when it builds a scene).
+:mod:`needle_ompl.viz.meshcat_scene` draws a
+:class:`~needle_ompl.anatomy.obstacle.SegmentationObstacle` with :func:`draw_segmentation`
+and image slices with :func:`draw_plane`; this module knows nothing of the scene builder.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import numpy as np
 
 from ..anatomy.obstacle import SegmentationObstacle
 from .anatomy_colours import structure_colours
-from .colours import hex_colour
+from .colours import Swatch, hex_colour
 from .image_planes import Plane, plane_png
-from .meshcat_scene import MM, Swatch, register_obstacle_drawer
+from .metres import MM
 
 DISPLAY_VOXEL = 3.0
 """mm: segmentation surfaces are drawn by marching cubes every ~this many mm (>= 1 voxel)."""
@@ -61,8 +62,6 @@ def draw_segmentation(vis: Any, obstacle: SegmentationObstacle, opacity: float) 
         drawn.append((structure.name, colour))
     return drawn
 
-
-register_obstacle_drawer(SegmentationObstacle, draw_segmentation)
 
 
 class _TexturedMesh(g.TriangularMeshGeometry):

@@ -1,12 +1,13 @@
 """Build the meshcat scene of one or more plans: obstacles, markers, heat-mapped needle tubes,
 colour bar and legend, and the follow-the-leader insertion animation.
 
-Inputs are in the project's millimetres; this module (and only this layer) converts to metres
-(:data:`MM`) for meshcat. The builder works on any ``meshcat.Visualizer`` (live server or the
-recorder of :mod:`needle_ompl.viz.static`), so the live viewer and the static HTML show the
-same scene. Object paths (the viewer's scene tree, under ``/meshcat`` unless noted)::
+Inputs are in the project's millimetres; this layer alone converts to metres
+(:data:`needle_ompl.viz.metres.MM`) for meshcat. The builder works on any
+``meshcat.Visualizer`` (live server or the recorder of :mod:`needle_ompl.viz.static`), so the
+live viewer and the static HTML show the same scene. Object paths (the viewer's scene tree,
+under ``/meshcat`` unless noted)::
 
-    obstacles/NNN_<type>        one per obstacle (drawer registered per type); a segmentation
+    obstacles/NNN_<type>        one per obstacle (drawer chosen by type); a segmentation
     obstacles/NNN_segmentationobstacle/<structure>   has one child per obstacle structure,
                                 in its colour (:mod:`needle_ompl.viz.anatomy_colours`)
     image/<sagittal|coronal|axial>   the image's slices through the target (``--image``),
@@ -54,6 +55,7 @@ from .colours import (
     Frame,
     Markers,
     PlanView,
+    Swatch,
     colour_scale,
     colourbar_png,
     hex_colour,
@@ -62,10 +64,10 @@ from .colours import (
     map_colours,
 )
 from .image_planes import Plane
+from .meshcat_anatomy import draw_plane, draw_segmentation
+from .metres import MM
 from .shapes import Ball, Shape, obstacle_shape
 
-MM = 1e-3
-"""Metres per millimetre: the only unit conversion of the package, applied here."""
 SENTINEL = "/needle_ompl_ready"
 HUD = "/Cameras/default/rotated/<object>/hud"
 HUD_DISTANCE = 0.03
@@ -182,15 +184,14 @@ def _arrow(vis: Any, start: np.ndarray, direction: np.ndarray, length: float, ra
 
 
 # --------------------------------------------------------------------------------------------
-# Obstacles: drawn from their shape, or by a drawer registered for their type
+# Obstacles: drawn from their shape, or by the drawer of their type (segmentations: the
+# anatomy drawer; other packages may register more)
 
 
-Swatch = tuple[str, tuple[int, int, int]]
-"""A legend row: name and colour (RGB 0-255)."""
 ObstacleDrawer = Callable[[Any, Any, float], Sequence[Swatch] | None]
 """drawer(vis, obstacle, opacity): draw one obstacle (mm) at the node ``vis``; it may return
 legend rows (name, RGB 0-255) for what it drew in its own colours."""
-_DRAWERS: dict[type, ObstacleDrawer] = {}
+_DRAWERS: dict[type, ObstacleDrawer] = {SegmentationObstacle: draw_segmentation}
 
 
 def register_obstacle_drawer(kind: type, drawer: ObstacleDrawer) -> None:
@@ -320,8 +321,6 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
     vis["/Grid"].set_property("visible", False)
     vis["/Axes"].set_property("visible", False)
     _camera(vis, lo, hi, markers.target - markers.insertion)
-
-    from .meshcat_anatomy import draw_plane  # (importing it also registers the segmentation drawer)
 
     swatches: list[Swatch] = []
     for i, ob in enumerate(scene.obstacles if scene is not None else ()):
