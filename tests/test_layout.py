@@ -1,0 +1,156 @@
+"""The package's shape: imports run one way, every subpackage ships, nothing built is tracked.
+
+The import graph is read from the source (``ast``), so imports inside functions count: a lazy
+import that closes a circle is still a circle.
+"""
+
+from __future__ import annotations
+
+import ast
+import shutil
+import subprocess
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "needle_ompl"
+
+
+def package_dirs(root: Path) -> dict[str, Path]:
+    """Package name -> folder, from pyproject's package list and package-dir mapping."""
+    conf = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    mapped = conf.get("package-dir", {})
+    out: dict[str, Path] = {}
+    for name in conf["packages"]:
+        parent = next((p for p in sorted(mapped, key=len, reverse=True)
+                       if name == p or name.startswith(p + ".")), None)
+        if parent is not None:
+            rest = name[len(parent):].lstrip(".")
+            out[name] = root / mapped[parent] / Path(*rest.split(".")) if rest else root / mapped[parent]
+        else:
+            out[name] = root / Path(*name.split("."))
+    return out
+
+
+def modules(packages: dict[str, Path]) -> dict[str, Path]:
+    """Module name -> file for every .py file directly in each listed package."""
+    out: dict[str, Path] = {}
+    for name, folder in packages.items():
+        for f in sorted(folder.glob("*.py")):
+            out[name if f.stem == "__init__" else f"{name}.{f.stem}"] = f
+    return out
+
+
+def import_graph(mods: dict[str, Path], top: str) -> dict[str, set[str]]:
+    """Module -> the package modules it imports anywhere in its source (functions too).
+
+    ``from X import y`` points at module ``X.y`` when that is a module, else at ``X``.
+    """
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for name, path in mods.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    parts = package.split(".")
+                    base = ".".join(parts[:len(parts) - node.level + 1])
+                    source = f"{base}.{node.module}" if node.module else base
+                else:
+                    source = node.module or ""
+                targets = [f"{source}.{a.name}" if f"{source}.{a.name}" in mods else source
+                           for a in node.names]
+            for t in targets:
+                while t and t not in mods:  # ``import a.b.c`` of a package module: its module
+                    t = t.rpartition(".")[0]
+                if t.startswith(top) and t != name:
+                    graph[name].add(t)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_walker_sees_a_lazy_import_that_closes_a_circle(tmp_path):
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from .sub import b\n")
+    (pkg / "sub" / "b.py").write_text("def f():\n    from ..a import x\n")
+    (pkg / "c.py").write_text("import pkg.a\n")
+    mods = modules({"pkg": pkg, "pkg.sub": pkg / "sub"})
+    graph = import_graph(mods, "pkg")
+    assert graph["pkg.a"] == {"pkg.sub.b"} and graph["pkg.sub.b"] == {"pkg.a"}
+    assert graph["pkg.c"] == {"pkg.a"}
+    assert cycles(graph) == [["pkg.a", "pkg.sub.b"]]
+
+
+def test_no_module_imports_a_module_that_imports_it_back():
+    mods = modules(package_dirs(ROOT))
+    assert {f"{PACKAGE}.planners.rgrrt", f"{PACKAGE}.costs.force", f"{PACKAGE}.viz.static"} <= set(mods)
+    assert cycles(import_graph(mods, PACKAGE)) == []
+
+
+def test_every_subpackage_on_disk_is_in_the_package_list():
+    """A folder missing from pyproject's list works in an editable install and is absent from a
+    wheel: every folder with Python files must be listed (data-only folders may be too)."""
+    listed = {d.resolve() for d in package_dirs(ROOT).values()}
+    with_code = {f.parent.resolve() for d in listed for f in d.rglob("*.py") if "__pycache__" not in f.parts}
+    assert with_code - listed == set()
+
+
+def test_the_top_of_the_package_holds_the_model_and_the_ompl_problem():
+    top = {f.stem for f in (ROOT / PACKAGE).glob("*.py")} - {"__init__"}
+    sub_systems = {"fitting", "gelbench", "rundata", "ranking", "jobs", "experiments", "benchmark",
+                   "study_analysis"}
+    assert not top & sub_systems
+    assert {"force", "params", "path", "geometry", "space", "problem", "planning"} <= top
+
+
+def test_nothing_a_build_makes_is_under_version_control():
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                             check=True).stdout.split()
+    built = [f for f in tracked
+             if f.endswith((".whl", ".egg", ".pyc", ".so", ".tar.gz"))
+             or any(part in ("__pycache__", "build", "dist") or part.endswith(".egg-info")
+                    for part in Path(f).parts)]
+    assert built == []
