@@ -66,7 +66,8 @@ def test_plan_view_fields_and_follow_the_leader_frames(views):
     assert np.all(np.diff(depths) > 0) and np.isclose(depths[-1], v.length)
     for f in frames:  # the shape at depth d is the prefix of the final centreline
         np.testing.assert_allclose(f.points[-1], v.point_at(f.depth), atol=0.05)
-    last = frames[-1]
+    last = colours.insertion_frames(v, 12, spacing=1.0)[-1]  # sampled every 1 mm, as the view
+    assert last.depth == frames[-1].depth
     common, i, j = np.intersect1d(np.round(last.s, 9), np.round(v.s, 9), return_indices=True)
     assert common.size > 10  # the last frame is the final shape
     np.testing.assert_allclose(last.f_perp[i], v.f_perp[j], rtol=1e-9)
