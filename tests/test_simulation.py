@@ -194,9 +194,10 @@ def test_kabsch_recovers_a_rigid_motion():
     assert np.allclose(Q2, Q, atol=1e-12) and np.allclose(c2, c, atol=1e-12)
 
 
-def test_outcome_of_a_straight_needle_passing_the_target():
-    """Straight along +z past a target 2 mm aside at depth 30: stops at depth 30, error 2 mm;
-    clearance to a ball is its centre distance minus its radius."""
+def test_outcome_is_measured_where_the_needle_stopped():
+    """Straight along +z to depth 30 and to depth 50 beside a target 2 mm aside at depth 30:
+    errors 2 mm and hypot(2, 20) mm (the outcome never moves the stop); clearance to a ball is
+    its centre distance minus its radius."""
     from needle_ompl import scene as scene_mod
 
     scene = scene_mod.from_dict({
@@ -205,11 +206,26 @@ def test_outcome_of_a_straight_needle_passing_the_target():
         "obstacles": [{"type": "sphere", "center": [-6.0, 0.0, 15.0], "radius": 3.0}],
         "force_model": "shear-double"}, "test")
     problem = NeedleProblem(scene, "force")
-    cut, m = outcome(problem, NeedlePath([0.0], [0.0], [50.0]))
-    assert cut.total_length == pytest.approx(30.0, abs=1e-5)
+    cut, m = outcome(problem, NeedlePath([0.0], [0.0], [30.0]))
+    assert cut.total_length == pytest.approx(30.0, abs=1e-12)
     assert m["target_error"] == pytest.approx(2.0, abs=1e-9)
     assert m["clearance"] == [pytest.approx(3.0, abs=1e-9)]
     assert not m["margin"] and not m["contact"]
+    _, m = outcome(problem, NeedlePath([0.0], [0.0], [50.0]))
+    assert m["target_error"] == pytest.approx(math.hypot(2.0, 20.0), abs=1e-9)
+
+
+def test_open_loop_stops_at_the_plans_end_whatever_the_true_tip_does(sphere_case):
+    """The controller stops from its estimate: open loop that is the dead-reckoned plan, which
+    ends at the target, so a needle that bends less than planned (its true tip short of the
+    target, still approaching it) stops at the plan's length all the same."""
+    scene, problem, path = sphere_case
+    ex = next(e for e in (simulate(problem, path, Uncertainty(kappa_sd=0.3), Loop(open_loop=True), seed)
+                          for seed in range(50)) if e.factor < 0.85)
+    assert ex.path.total_length == pytest.approx(path.total_length, abs=1e-9)
+    tip = ex.path.sample(0.5)
+    ahead = float(tip.tangents[-1] @ (scene.target - tip.points[-1]))
+    assert ahead > 0.01  # the true tip would still approach the target
 
 
 def test_summary_statistics_against_numpy():

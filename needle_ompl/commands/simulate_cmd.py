@@ -3,7 +3,8 @@ force-aware replanning from the sensed tip (or open loop), many runs, resumable.
 
     simulate SCENE.yaml|lung|spheres --runs N --time T [--envs E] [--kappa-sd S] [--kappa-noise S2]
              [--phi-sd A] [--sensor-sd E] [--replan-every D] [--replan-time R] [--cost force|length]
-             [--open-loop] [--plan PLAN.json] [--seed K] [--workers W | --scheduler ADDR] --out DIR [--resume]
+             [--open-loop] [--correction tree|local] [--plan PLAN.json] [--seed K]
+             [--workers W | --scheduler ADDR] --out DIR [--resume]
 
 ``lung`` is the shipped lung phantom, ``spheres`` the paper's random sphere scenes (``--envs``
 of them, seeds K + i). DIR gets ``plans/``, ``results.jsonl`` (a record per run, kept on Ctrl-C),
@@ -40,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",
                         help="longest replan; past it the previous plan is kept (default 0.1)")
     parser.add_argument("--open-loop", action="store_true", help="execute the initial plan unchanged")
+    parser.add_argument("--correction", choices=("tree", "local"), default="tree",
+                        help="closed loop: replan through the tree every time (default), or first "
+                        "correct the rest of the plan locally, its curvature where the shaft is least loaded")
     parser.add_argument("--plan", metavar="PLAN.json", help="execute this plan instead of planning "
                         "(a scene file only)")
     parser.add_argument("--seed", type=int, default=0, help="seed of plans and runs (default 0)")
@@ -61,7 +65,8 @@ def simulation_from_args(args: argparse.Namespace):
     protocol = protocol_from_args(args).changes() if scene == SPHERES else None
     return Simulation(scene, args.runs, args.time, args.envs, args.cost, args.seed, args.kappa_sd,
                       args.kappa_noise, args.phi_sd, args.sensor_sd, args.replan_every, args.replan_time,
-                      args.open_loop, protocol, None if args.plan is None else str(Path(args.plan).resolve()))
+                      args.open_loop, protocol, None if args.plan is None else str(Path(args.plan).resolve()),
+                      args.correction)
 
 
 def run(args: argparse.Namespace) -> int:

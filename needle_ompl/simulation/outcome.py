@@ -1,9 +1,10 @@
 """What an executed insertion achieved: where it stopped, how close it came to obstacles and
 the forces on its shaft (:func:`outcome`, one results.jsonl record's measurements).
 
-The insertion ends at the tip's closest approach to the target (the executed trace cut there,
-found to 1e-6 mm); target error is that distance (mm) and target angle the angle between the
-tip tangent there and the scene's arrival direction (None when the scene leaves it free).
+The insertion ends where the controller stopped it, deciding from its estimate of the tip
+(:mod:`.run`); target error is the true tip's distance (mm) from the target there and target
+angle the angle between the true tip tangent and the scene's arrival direction (None when the
+scene leaves it free).
 Clearance: per obstacle, the smallest signed distance from the shaft's centreline (sampled every
 ``SPACING`` mm, ends included) to its surface; ``margin``: closer than diameter/2 + clearance to
 some obstacle, ``contact``: closer than diameter/2. Forces by :mod:`needle_ompl.force` on the
@@ -18,7 +19,6 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from .. import force
 from ..geometry import arc_points
@@ -28,8 +28,6 @@ from .sensing import angle_between
 
 SPACING = 0.25
 """mm between the centreline samples of the clearance check."""
-_SEARCH = 0.05
-"""mm between the samples bracketing the closest approach before it is refined."""
 
 
 def point_at(path: NeedlePath, s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -41,37 +39,11 @@ def point_at(path: NeedlePath, s: float) -> tuple[np.ndarray, np.ndarray]:
     return P[0], T[0]
 
 
-def truncate(path: NeedlePath, s: float) -> NeedlePath:
-    """The path's first s mm."""
-    bounds = path.boundaries
-    keep = int(np.searchsorted(bounds, s - 1e-12, side="left"))
-    ell = path.length[:keep].copy()
-    if keep:
-        ell[-1] = s - bounds[keep - 1]
-    return NeedlePath(path.curvature[:keep], path.bend_angle[:keep], ell, path.start_position,
-                      path.start_rotation)
-
-
-def closest_approach(path: NeedlePath, target: np.ndarray) -> float:
-    """Arc length (mm) of the tip trace's point nearest the target."""
-    c = path.sample(_SEARCH)
-    k = int(np.argmin(np.linalg.norm(c.points - target, axis=1)))
-    lo, hi = float(c.s[max(k - 1, 0)]), float(c.s[min(k + 1, c.s.size - 1)])
-    if hi - lo <= 0.0:
-        return float(c.s[k])
-    dist = lambda s: float(np.linalg.norm(point_at(path, s)[0] - target))  # noqa: E731
-    res = minimize_scalar(dist, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6})
-    # the bracket's ends are candidates too (a trace that still approaches ends at its tip)
-    return min((float(res.x), lo, hi), key=dist)
-
-
 def outcome(problem: NeedleProblem, path: NeedlePath) -> tuple[NeedlePath, dict[str, Any]]:
-    """The executed path cut at the closest approach, and its measurements."""
+    """The executed path (ended where the controller stopped it) and its measurements."""
     scene = problem.scene
-    s_stop = closest_approach(path, scene.target)
-    path = truncate(path, s_stop)
     if path.n_segments:
-        tip, tangent = point_at(path, s_stop)
+        tip, tangent = point_at(path, path.total_length)
     else:
         tip, tangent = path.start_position, path.start_rotation[:, 2]
     pts = path.sample(SPACING).points

@@ -26,6 +26,7 @@ errors 10 % smaller and arrival angles twice as large, 0.03 rad errors 20 % larg
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import numpy as np
@@ -40,7 +41,7 @@ from .arcs import Arc, bend_direction, same_angle
 from .connect import PrefixEnvelope, connections, with_prefix
 from .sensing import trace
 
-CONE = 0.01
+CONE = float(os.environ.get("CONE", "0.01"))
 """rad: largest angle between arc 2's end tangent and the tangent of the node it joins."""
 TARGET_CONE = 0.05
 """rad: the same at the target when the scene fixes the arrival direction."""
@@ -245,8 +246,8 @@ class Replanner:
         for m in order:
             f, i = int(fi[m]), int(ni[m]) + lo
             if f not in free1:
-                free1[f] = self._arc_ok(fan_p[0], fan_R[0], *arcs[f]) if f else True
-            if not free1[f] or not self._arc_ok(fan_p[f], fan_R[f], *arc2[m]):
+                free1[f] = self.arc_ok(fan_p[0], fan_R[0], *arcs[f]) if f else True
+            if not free1[f] or not self.arc_ok(fan_p[f], fan_R[f], *arc2[m]):
                 continue
             found.append((f, i, tuple(arc2[m]), float(cost[m])))
             if self.problem.tissue is None or len(found) >= EXACT_TISSUE:
@@ -258,7 +259,7 @@ class Replanner:
                      for f, i, a, _ in found]
         return min(found, key=lambda c: c[3])
 
-    def _arc_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float) -> bool:
+    def arc_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float) -> bool:
         prob = self.problem
         if length <= 0.0:
             return True

@@ -6,12 +6,18 @@ angle (:mod:`.needle`); follow-the-leader, the shaft is the tip's trace. After e
 sensor reads the tip (:mod:`.sensing`). Closed loop: every ``replan_every`` mm the controller
 updates its estimate f of the curvature factor and of the tip frame (:mod:`.sensing`), and
 commands kappa / f for a planned kappa; if the tip lies on the plan (within ``ON_PLAN`` mm and rad of the
-dead-reckoned frame) the plan stands, otherwise the replanner connects the estimate to its tree
-(:mod:`.replanner`); if it finds nothing within ``replan_time`` s the previous plan is kept.
-When the plan is used up and the tip still approaches the target, the last arc continues (at
-most ``EXTEND`` mm); the insertion ends at the tip's closest approach to the target, or at
-max_length. Three generators drawn from ``seed`` (needle, sensor, replanner) make a run
-reproducible and give the open and closed loop of one seed the same needle and sensor noise.
+dead-reckoned frame) the plan stands; otherwise, with ``Loop.local``, the rest of the plan is
+corrected locally from the estimate (:mod:`.correction`: the smallest force-weighted change of
+its arcs that meets the target), and where that fails (or without ``local``) the replanner
+connects the estimate to its tree (:mod:`.replanner`); if it finds nothing within
+``replan_time`` s the previous plan is kept. Every decision uses the estimate, never the true
+tip: when the plan is used up, the controller estimates the tip once more and, while the target
+lies ahead of that estimate (by more than ``STOP_AHEAD``), continues the last arc by at most
+STEP mm at a time (at most ``EXTEND`` mm in all), stopping where the estimated tip passes the
+target; open loop the estimate is the dead-reckoned plan, so the needle stops at the plan's
+end. The true tip only measures the outcome (:mod:`.outcome`). Three generators drawn from
+``seed`` (needle, sensor, replanner) make a run reproducible and give the open and closed
+loop of one seed the same needle and sensor noise.
 """
 
 from __future__ import annotations
@@ -26,8 +32,9 @@ from ..geometry import arc_apply
 from ..path import NeedlePath
 from ..problem import NeedleProblem
 from .arcs import Arc, arcs_of_path, bevel_angle, merged_segments, same_angle
+from .correction import TOLERANCE, as_arcs, correct, pieces
 from .needle import TrueNeedle, Uncertainty
-from .replanner import Prefix, Replanner
+from .replanner import TARGET_CONE, Prefix, Replanner
 from .sensing import WINDOW, angle_between, fit_factor, fit_tip, model_sd, read_sensor, trace
 
 STEP = 0.5
@@ -38,6 +45,8 @@ EXTEND = 10.0
 """mm the last arc may continue past the plan's end while the tip still approaches the target."""
 MIN_REMAINING = STEP
 """mm: with less of the plan left, no replan starts."""
+STOP_AHEAD = 1e-3
+"""mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
 
 
 @dataclass(frozen=True)
@@ -48,11 +57,14 @@ class Loop:
     replan_every: float = 2.0
     replan_time: float = 0.1
     open_loop: bool = False
+    local: bool = False
+    """Correct the rest of the plan locally (:mod:`.correction`) before searching the tree."""
 
 
 @dataclass
 class Replan:
-    """One replan: insertion depth (mm), wall time (s), outcome ("on plan", "new", "kept")."""
+    """One replan: insertion depth (mm), wall time (s), outcome ("on plan", "corrected", "new",
+    "kept")."""
 
     depth: float
     time: float
@@ -116,21 +128,29 @@ class _Insertion:
             self._step(arc)
             if self.replanner is not None and self.depth >= self.next_replan - 1e-9:
                 self.next_replan += self.loop.replan_every
-                if self.left + sum(a.length for a in self.arcs[1:]) >= MIN_REMAINING:
+                if self._remaining() >= MIN_REMAINING:
                     self._replan()
         steps = np.array(self.executed).reshape(-1, 3)
         path = NeedlePath(*merged_segments(steps[:, 0], steps[:, 1], steps[:, 2]),
                           self.plan.start_position, self.plan.start_rotation)
         return Execution(path, self.needle.factor, self.needle.kappa_max, self.replans, self.factor)
 
+    def _remaining(self) -> float:
+        return self.left + sum(a.length for a in self.arcs[1:])
+
     def _current_arc(self) -> Arc | None:
         """The arc to execute next; past the plan's end, the last arc continued (at most EXTEND
-        mm) while the tip still approaches the target; None when the insertion is over."""
+        mm, STEP at a time) while the estimated tip still approaches the target; None when the
+        insertion is over."""
         if not self.arcs:
-            if self.extended >= EXTEND or not _approaching(self.p, self.R, self.scene.target):
+            if self.replanner is not None:
+                self._update_estimate()
+            ahead = float(self.Rb[:, 2] @ (self.scene.target - self.pb))
+            if self.extended >= EXTEND - 1e-9 or ahead <= STOP_AHEAD:
                 return None
-            self.arcs, self.started, self.left = [Arc(self.last_arc.kappa, STEP, None)], True, STEP
-            self.extended += STEP
+            ell = min(STEP, ahead, EXTEND - self.extended)
+            self.arcs, self.started, self.left = [Arc(self.last_arc.kappa, ell, None)], True, ell
+            self.extended += ell
         arc = self.arcs[0]
         self.last_arc = arc
         if not self.started:
@@ -163,17 +183,48 @@ class _Insertion:
             self.started = False
             self.left = self.arcs[0].length if self.arcs else 0.0
 
-    def _replan(self) -> None:
-        """Estimate factor and tip; keep the plan if the tip is on it, else replan from the estimate."""
-        t0 = time.perf_counter()
+    def _update_estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Estimate the curvature factor and the tip frame from the readings so far."""
         steps = np.array(self.commanded)
         self.factor = fit_factor(self.factor, steps, np.array([r[0] for r in self.readings[1:]]),
                                  self.plan.start_position, self.plan.start_rotation, self.u.sensor_sd)
         pe, Re = _estimate(steps, self.readings, self.factor, self.plan, self.weight)
-        if np.linalg.norm(pe - self.pb) <= ON_PLAN and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN:
+        on_plan = (np.linalg.norm(pe - self.pb) <= ON_PLAN
+                   and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN)
+        self.pb, self.Rb = pe, Re
+        return on_plan
+
+    def _local_correction(self, pe: np.ndarray, Re: np.ndarray) -> list[Arc] | None:
+        """The rest of the plan corrected locally from the estimate, if that meets the target
+        within reach and free of obstacles."""
+        reach = self.scene.needle.kappa_max * min(1.0, self.factor)
+        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, Re, bevel_angle)
+        P = self.problem.params
+        found = correct(pe, Re, b, ell, self.scene.target,
+                        None if self.problem.free_target_direction else self.problem.target_rotation,
+                        P.F_p_rot, P.mu_rot * P.f_c, reach, math.sin(TARGET_CONE))
+        if found is None or found[1] > TOLERANCE:
+            return None
+        arcs, frames = as_arcs(pe, Re, found[0], ell)
+        if not all(self.replanner.arc_ok(q, Q, a.kappa, math.atan2(*reversed(bv)), a.length)
+                   for a, (q, Q), bv in zip(arcs, frames, found[0], strict=True)):
+            return None
+        return arcs
+
+    def _replan(self) -> None:
+        """Estimate factor and tip; keep the plan if the tip is on it, else correct it locally
+        (``Loop.local``) or replan from the estimate."""
+        t0 = time.perf_counter()
+        if self._update_estimate():
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
-        self.pb, self.Rb = pe, Re
+        pe, Re = self.pb, self.Rb
+        if self.loop.local:
+            arcs = self._local_correction(pe, Re)
+            if arcs is not None:
+                self.arcs, self.started, self.left = arcs, False, arcs[0].length
+                self.replans.append(Replan(self.depth, time.perf_counter() - t0, "corrected"))
+                return
         budget = self.loop.replan_time - (time.perf_counter() - t0)
         found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget)
         if found is None:
@@ -182,11 +233,6 @@ class _Insertion:
         self.arcs, cost = found
         self.started, self.left = False, self.arcs[0].length
         self.replans.append(Replan(self.depth, time.perf_counter() - t0, "new", cost))
-
-
-def _approaching(p: np.ndarray, R: np.ndarray, target: np.ndarray) -> bool:
-    """The target lies ahead of the tip (by more than round-off)."""
-    return float(R[:, 2] @ (target - p)) > 1e-6
 
 
 def _tissue_at(problem: NeedleProblem, point: np.ndarray) -> tuple[float, float, float]:

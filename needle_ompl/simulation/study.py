@@ -42,6 +42,8 @@ RECORD_FORMAT = "needle-ompl/simulation-run"
 SUMMARY_FORMAT = "needle-ompl/simulation-summary"
 SPHERES = "spheres"
 """The scene name of the random sphere generator."""
+CORRECTIONS = ("tree", "local")
+"""How the closed loop corrects (:class:`.run.Loop`): the replanner's tree, or locally first."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,7 @@ class Simulation:
     open_loop: bool = False
     protocol: dict[str, Any] | None = None
     plan: str | None = None
+    correction: str = "tree"
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
@@ -75,7 +78,7 @@ class Simulation:
     def loop(self):
         from .run import Loop
 
-        return Loop(self.replan_every, self.replan_time, self.open_loop)
+        return Loop(self.replan_every, self.replan_time, self.open_loop, self.correction == "local")
 
     def jobs(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(self.envs) for r in range(self.runs)]
@@ -85,6 +88,9 @@ def check(sim: Simulation) -> None:
     """One-line InputError naming the first option that cannot run."""
     from ..problem import OBJECTIVES
 
+    if sim.correction not in CORRECTIONS:
+        raise InputError("--correction", "", f"must be one of {', '.join(CORRECTIONS)}, "
+                         f"got {sim.correction!r}")
     if sim.cost not in OBJECTIVES:
         raise InputError("--cost", "", f"must be one of {', '.join(OBJECTIVES)}, got {sim.cost!r}")
     for flag, value in (("--runs", sim.runs), ("--envs", sim.envs)):
@@ -181,7 +187,7 @@ def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any
     body = (executed if problem.tissue is None else problem.tissue.split(executed)).to_dict()
     stop = executed.total_length
     replans = [r for r in ex.replans if r.depth <= stop + 1e-9]
-    outcomes = {k: sum(r.outcome == k for r in replans) for k in ("new", "kept", "on plan")}
+    outcomes = {k: sum(r.outcome == k for r in replans) for k in ("new", "corrected", "kept", "on plan")}
     rec.update({
         "kappa_factor": ex.factor, "true_kappa_max": ex.true_kappa_max, "factor_estimate": ex.factor_estimate,
         "start": body["start"], "segments": body["segments"],

@@ -1,0 +1,142 @@
+"""Local correction of the rest of a plan: the smallest force-weighted change of its arcs that
+brings the estimated tip back onto the target.
+
+The rest of the plan, from the estimated tip frame, is cut into pieces of at most ``PIECE`` mm;
+piece j bends by the vector b_j = kappa_j (cos phi_j, sin phi_j) in the frame at its start (a
+continuing arc keeps phi, :func:`needle_ompl.geometry.arc_apply`). The end of the chain must
+meet the target (3 equations) and, when the scene fixes it, the arrival direction (2 more: the
+end tangent's components across the target frame). Gauss-Newton on the pieces' bend vectors
+with the minimum-norm step in the metric sum_j l_j n_j^2 |db_j|^2, where n_j is the internal
+force the piece will carry (F_p + mu f_c d_j, d_j its distance from the tip at the end of the
+insertion): f_perp = kappa n, so the step puts its curvature where the shaft is least loaded,
+late in the insertion. A piece whose |b| would pass the reachable curvature is held at it.
+The correction is accepted when the end meets the target within ``TOLERANCE`` (and the
+direction within the target cone) after at most ``ITERATIONS`` steps; the caller checks it for
+collisions and costs it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from ..geometry import arc_apply
+from ..planners.rgrrt_tree import backward_arc
+from .arcs import Arc, bend_direction
+
+PIECE = 10.0
+"""mm: longest piece of the corrected rest of the plan."""
+ITERATIONS = 4
+"""Gauss-Newton steps at most."""
+TOLERANCE = 0.01
+"""mm: the corrected chain ends this close to the target."""
+_DB = 1e-6
+"""1/mm: finite-difference step on a bend vector component."""
+
+
+def pieces(arcs: list[Arc], first_left: float, phi_now: float, started: bool, R: np.ndarray,
+           bevel) -> tuple[np.ndarray, np.ndarray]:
+    """The rest of the plan as (bend vectors (m, 2), lengths (m,)) from frame R: arc 0 has
+    ``first_left`` mm left and, when ``started``, bevel angle ``phi_now``; ``bevel(bend, R)``
+    gives an arc's bevel angle in the frame at its start."""
+    b, ell = [], []
+    phi = phi_now
+    for j, arc in enumerate(arcs):
+        length = first_left if j == 0 else arc.length
+        if (j > 0 or not started) and arc.bend is not None and arc.kappa > 0.0:
+            phi = bevel(arc.bend, R)
+        count = max(1, math.ceil(length / PIECE - 1e-9))
+        for _ in range(count):
+            b.append((arc.kappa * math.cos(phi), arc.kappa * math.sin(phi)))
+            ell.append(length / count)
+        R = arc_apply(np.zeros(3), R, arc.kappa, phi, length)[1]
+    return np.array(b).reshape(-1, 2), np.array(ell)
+
+
+def chain_end(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray):
+    """The frame after the pieces; also the frame at each piece's start."""
+    starts = []
+    for (bx, by), length in zip(b, ell, strict=True):
+        starts.append((p, R))
+        p, R = arc_apply(p, R, math.hypot(bx, by), math.atan2(by, bx), float(length))
+    return p, R, starts
+
+
+@numba.njit(cache=True)
+def _residual(p, R, x, ell, target, target_R, fixed):
+    """Residual of the chain of bend vectors x (2m,): end position - target, and with a fixed
+    arrival direction the end tangent across the target frame."""
+    for j in range(ell.size):
+        bx, by = x[2 * j], x[2 * j + 1]
+        p, R = backward_arc(p, R, math.hypot(bx, by), math.atan2(by, bx), -ell[j])
+    r = np.empty(5 if fixed else 3)
+    r[:3] = p - target
+    if fixed:
+        t = R[:, 2]
+        r[3] = t @ target_R[:, 0]
+        r[4] = t @ target_R[:, 1]
+    return r
+
+
+@numba.njit(cache=True)
+def _linearised(p, R, x, ell, target, target_R, fixed):
+    """Residual and its finite-difference Jacobian in x."""
+    r = _residual(p, R, x, ell, target, target_R, fixed)
+    J = np.empty((r.size, x.size))
+    for k in range(x.size):
+        xk = x.copy()
+        xk[k] += _DB
+        J[:, k] = (_residual(p, R, xk, ell, target, target_R, fixed) - r) / _DB
+    return r, J
+
+
+def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target: np.ndarray,
+            target_R: np.ndarray | None, F_p: float, mu_f_c: float, reach: float, cone: float
+            ) -> tuple[np.ndarray, float] | None:
+    """Corrected bend vectors and the end's distance to the target, or None when no
+    correction within ``reach`` meets it (module docstring); ``target_R``: the arrival frame,
+    None when the direction is free; ``F_p``, ``mu_f_c`` (mN, mN/mm) the load's weights."""
+    if b.shape[0] == 0:
+        return None
+    distal = np.cumsum(ell[::-1])[::-1] - ell
+    n = F_p + mu_f_c * (distal + ell / 2.0)
+    w = np.repeat(1.0 / (ell * n * n), 2)
+    x = b.ravel().copy()
+    held = np.zeros(x.size, bool)
+    fixed = target_R is not None
+    frame = target_R if fixed else np.eye(3)
+    best = None
+    for _ in range(ITERATIONS + 1):
+        r, J = _linearised(p, R, x, ell, target, frame, fixed)
+        miss = float(np.linalg.norm(r[:3]))
+        met = not fixed or float(np.linalg.norm(r[3:])) <= cone
+        if met and (best is None or miss < best[1]):
+            best = (x.reshape(-1, 2).copy(), miss)
+        if miss <= TOLERANCE and met:
+            break
+        wk = np.where(held, 0.0, w)
+        A = (J * wk) @ J.T
+        try:
+            step = -wk * (J.T @ np.linalg.solve(A + 1e-12 * np.trace(A) * np.eye(r.size), r))
+        except np.linalg.LinAlgError:
+            return None
+        x = x + step
+        k2 = x.reshape(-1, 2)
+        norm = np.linalg.norm(k2, axis=1)
+        over = norm > reach
+        if over.any():
+            k2[over] *= (reach / norm[over])[:, None]
+            held |= np.repeat(over, 2)
+    return best
+
+
+def as_arcs(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray):
+    """Corrected pieces as arcs with their world bend directions, and each one's start frame."""
+    _, _, starts = chain_end(p, R, b, ell)
+    out = []
+    for (bx, by), length, (_, Rs) in zip(b, ell, starts, strict=True):
+        k = math.hypot(bx, by)
+        out.append(Arc(k, float(length), bend_direction(Rs, math.atan2(by, bx)) if k > 0.0 else None))
+    return out, starts
