@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,9 @@ class ForceParams:
     """Parameters of the shaft-to-tissue force model (both variants in one shape).
 
     A single-parameter model has ``F_p_rot == F_p_norot`` and ``mu_rot == mu_norot`` and
-    ``model == "single"``. ``f_shear`` (mN/mm) is the average shearing force, optional.
+    ``model == "single"``. ``f_shear`` (mN/mm) is the shearing force, optional: with
+    ``f_shear_log_sd`` the median of a log-normal shear threshold, ln F_shear ~
+    N(ln f_shear, f_shear_log_sd^2) (:func:`needle_ompl.fitting.shear_probability.p_damage`).
     """
 
     model: str
@@ -43,6 +45,7 @@ class ForceParams:
     mu_norot: float
     f_c: float
     f_shear: float | None = None
+    f_shear_log_sd: float | None = None
 
     def __post_init__(self) -> None:
         check(self, "parameters")
@@ -100,6 +103,7 @@ class ForceParams:
             self.mu_norot,
             self.f_c * factor,
             shear,
+            self.f_shear_log_sd,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -124,7 +128,20 @@ class ForceParams:
             }
         if self.f_shear is not None:
             out["f_shear"] = self.f_shear
+        if self.f_shear_log_sd is not None:
+            out["f_shear_log_sd"] = self.f_shear_log_sd
         return out
+
+    def p_damage(self, peak: float) -> float | None:
+        """P(the tissue shears | peak f_perp ``peak``): the log-normal CDF with a threshold
+        distribution, else 0 or 1 against ``f_shear``; None without ``f_shear``."""
+        if self.f_shear is None:
+            return None
+        if self.f_shear_log_sd is None:
+            return float(peak > self.f_shear)
+        from .fitting.shear_probability import p_damage
+
+        return p_damage(peak, self.f_shear, self.f_shear_log_sd)
 
 
 def check(p: ForceParams, source: str) -> None:
@@ -138,14 +155,18 @@ def check(p: ForceParams, source: str) -> None:
     number(source, "f_c", p.f_c, minimum=0.0)
     if p.f_shear is not None:
         number(source, "f_shear", p.f_shear, minimum=0.0, strict=True)
+    if p.f_shear_log_sd is not None:
+        number(source, "f_shear_log_sd", p.f_shear_log_sd, minimum=0.0, strict=True)
+        if p.f_shear is None:
+            raise InputError(source, "f_shear_log_sd", "needs f_shear (the median)")
     if p.is_single and (p.F_p_rot != p.F_p_norot or p.mu_rot != p.mu_norot):
         raise InputError(source, "model", "a single model has one F_p and one mu")
 
 
-_SINGLE_KEYS = {"model", "kappa_max", "F_p", "mu", "f_c", "f_shear", "format", "name"}
+_SINGLE_KEYS = {"model", "kappa_max", "F_p", "mu", "f_c", "f_shear", "f_shear_log_sd", "format", "name"}
 _DOUBLE_KEYS = {
     "model", "kappa_max", "F_p_rot", "F_p_norot", "mu_rot", "mu_norot", "f_c", "f_shear",
-    "format", "name",
+    "f_shear_log_sd", "format", "name",
 }
 
 
@@ -155,6 +176,8 @@ def from_dict(obj: Any, source: str) -> ForceParams:
     model = require(source, obj, "model")
     shear_raw = obj.get("f_shear")
     shear = None if shear_raw is None else number(source, "f_shear", shear_raw, minimum=0.0, strict=True)
+    sd_raw = obj.get("f_shear_log_sd")
+    log_sd = None if sd_raw is None else number(source, "f_shear_log_sd", sd_raw, minimum=0.0, strict=True)
     kmax = number(source, "kappa_max", require(source, obj, "kappa_max"), minimum=0.0, strict=True)
 
     def get(key: str) -> float:
@@ -162,12 +185,12 @@ def from_dict(obj: Any, source: str) -> ForceParams:
 
     if model == "single":
         no_unknown_keys(source, obj, _SINGLE_KEYS)
-        return ForceParams.single(kmax, get("F_p"), get("mu"), get("f_c"), shear)
+        return replace(ForceParams.single(kmax, get("F_p"), get("mu"), get("f_c"), shear),
+                       f_shear_log_sd=log_sd)
     if model == "double":
         no_unknown_keys(source, obj, _DOUBLE_KEYS)
-        return ForceParams.double(
-            kmax, get("F_p_rot"), get("F_p_norot"), get("mu_rot"), get("mu_norot"), get("f_c"), shear
-        )
+        return replace(ForceParams.double(kmax, get("F_p_rot"), get("F_p_norot"), get("mu_rot"),
+                                          get("mu_norot"), get("f_c"), shear), f_shear_log_sd=log_sd)
     raise InputError(source, "model", f"must be 'single' or 'double', got {model!r}")
 
 

@@ -33,8 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder of run files")
     parser.add_argument("--force-noise", type=float, default=d.force_noise, help="sensor noise sd (mN)")
     parser.add_argument("--kappa-sd", type=float, default=d.kappa_sd, help="per-run kappa_max sd (1/mm)")
-    parser.add_argument("--threshold-sd", type=float, default=d.threshold_sd,
-                        help="relative sd of the per-run shearing threshold")
+    parser.add_argument("--threshold-sd", type=float, default=None,
+                        help="log-sd of the per-run shearing threshold, f_shear x exp(sd N(0, 1)) (default: "
+                        f"the parameters' f_shear_log_sd, else {d.threshold_sd})")
     parser.add_argument("--label-sd", type=float, default=d.label_sd, help="labelled-depth error sd (mm)")
     parser.add_argument("--length", type=float, default=d.length, help="commanded insertion length (mm)")
     parser.add_argument("--speed", type=float, default=d.speed, help="insertion speed (mm/s)")
@@ -84,11 +85,17 @@ def write_bench(out: Path, runs: list[rundata.Run], manifest: dict) -> list[Path
     return [out / f"{r.name}.json" for r in runs]
 
 
+def _threshold_sd(given: float | None, truth: params.ForceParams) -> float:
+    if given is not None:
+        return given
+    return truth.f_shear_log_sd if truth.f_shear_log_sd is not None else gelbench.BenchConfig().threshold_sd
+
+
 def run(args: argparse.Namespace) -> int:
     truth = params.resolve(args.params, "--params")
     cfg = gelbench.BenchConfig(length=args.length, speed=args.speed, rate=args.rate,
                                kappa_sd=args.kappa_sd, force_noise=args.force_noise,
-                               threshold_sd=args.threshold_sd, label_sd=args.label_sd)
+                               threshold_sd=_threshold_sd(args.threshold_sd, truth), label_sd=args.label_sd)
     runs = gelbench.generate(truth, args.runs, args.seed, cfg)
     manifest = gelbench.manifest(truth, runs, args.seed, cfg)
     files = write_bench(Path(args.out), runs, manifest)

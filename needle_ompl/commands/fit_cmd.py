@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import params as params_mod
 from ..errors import InputError
 from ..fitting import dataset_study, force_fit, least_squares, methods, ranking, rundata, shear_fit
 from ..path import write_json_atomic
@@ -46,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--f-shear", type=float, default=shear_fit.DEFAULT_F_SHEAR,
                         help="fixed f_shear of shear fits (mN/mm, default 17.6; force fits estimate it)")
     parser.add_argument("--kappa-max", type=float, default=None, help="default: the runs' kappa_max")
+    parser.add_argument("--params", metavar="PARAMS.json",
+                        help="shear-probability: the force model (e.g. a force fit's file; "
+                        "default: a shear fit of the same runs)")
     parser.add_argument("--curvature", choices=("commanded", "labelled"), default="commanded",
                         help="segment curvature the model sees (labelled falls back to commanded)")
     parser.add_argument("--starts", type=int, default=None,
@@ -104,8 +108,12 @@ def run(args: argparse.Namespace) -> int:
     kw: dict[str, Any] = {"kappa_max": args.kappa_max, "seed": args.seed, "curvature": args.curvature}
     if args.starts is not None:
         kw["starts"] = args.starts
-    if args.method == "shear":
+    if args.method in ("shear", "shear-probability"):
         kw["f_shear"] = args.f_shear
+    if args.params is not None:
+        if args.method != "shear-probability":
+            raise InputError("--params", "", "goes with --method shear-probability")
+        kw["params"] = params_mod.load(args.params)
     res = methods.fit(train, args.method, args.model, **kw)
     pred = shear_fit.predict_shear_depths(runs, res.params, args.curvature)
     true, p = ranking.labelled_pairs([r.shear_depth for r in runs], pred)
@@ -184,7 +192,7 @@ def _print_text(r: dict[str, Any], out: str) -> None:
     tag = "  [SYNTHETIC data]" if r["synthetic_data"] else ""
     print(f"{r['method']}-fitted {r['model']} model on {len(r['train_runs'])} of {r['n_runs']} runs{tag}")
     for k in names:
-        print(f"  {k:<10} {p[k]:.6g}")
+        print(f"  {k:<14} {p[k]:.6g}")
     tau = "n/a" if r["tau_D"] is None else f"{r['tau_D']:.4f}"
     pv = "n/a" if r["p_value"] is None else f"{r['p_value']:.3g}"
     pn = "" if r["p_value_normal"] is None else f"; normal approximation {r['p_value_normal']:.2g}"
