@@ -26,9 +26,10 @@ from needle_ompl.simulation.connect import PrefixEnvelope, with_prefix
 from needle_ompl.simulation.needle import Uncertainty
 from needle_ompl.simulation.outcome import outcome
 from needle_ompl.simulation.replanner import CONE, Prefix, Replanner
+from needle_ompl.simulation.risk import cvar
 from needle_ompl.simulation.run import Loop, simulate
 from needle_ompl.simulation.sensing import fit_factor, fit_tip, kabsch, read_sensor, trace
-from needle_ompl.simulation.study import cvar, summarise
+from needle_ompl.simulation.study import summarise
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 NOISY = Uncertainty(kappa_sd=0.15, sensor_sd=0.3)
@@ -173,7 +174,7 @@ def test_curvature_factor_and_tip_are_recovered_from_noisy_readings():
     steps = np.array([(0.015, 0.3 if j < 60 else 2.0, 0.5) for j in range(160)])
     p0, R0 = np.zeros(3), np.eye(3)
     truth, R_true = trace(steps[:, 0].copy(), steps[:, 1].copy(), steps[:, 2].copy(), 0.8, p0, R0)
-    readings = [read_sensor(t, R_true, 0.3, rng) for t in truth]
+    readings = [read_sensor(t, R_true, 0.3, rng.standard_normal(5)) for t in truth]
     z = np.array([r[0] for r in readings])
     f = 1.0
     for _ in range(6):

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..path import NeedlePath
+from ..planners.rgrrt_tree import backward_arc
 
 SAME_ANGLE = 1e-12
 """rad: bevel angles closer than this are one (no rotation between two arcs)."""
@@ -27,6 +28,13 @@ class Arc:
     kappa: float
     length: float
     bend: np.ndarray | None
+
+
+def arc_apply(p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The frame after one forward arc from (p, R): :func:`needle_ompl.geometry.arc_apply`
+    through the planner's compiled kernel (the simulator applies hundreds of thousands)."""
+    return backward_arc(p, R, kappa, phi, -length)
 
 
 def bend_direction(R: np.ndarray, phi: float) -> np.ndarray:

@@ -3,13 +3,18 @@ brings the estimated tip back onto the target.
 
 The rest of the plan, from the estimated tip frame, is cut into pieces of at most ``PIECE`` mm;
 piece j bends by the vector b_j = kappa_j (cos phi_j, sin phi_j) in the frame at its start (a
-continuing arc keeps phi, :func:`needle_ompl.geometry.arc_apply`). The end of the chain must
-meet the target (3 equations) and, when the scene fixes it, the arrival direction (2 more: the
-end tangent's components across the target frame). Gauss-Newton on the pieces' bend vectors
-with the minimum-norm step in the metric sum_j l_j n_j^2 |db_j|^2, where n_j is the internal
-force the piece will carry (F_p + mu f_c d_j, d_j its distance from the tip at the end of the
-insertion): f_perp = kappa n, so the step puts its curvature where the shaft is least loaded,
-late in the insertion. A piece whose |b| would pass the reachable curvature is held at it.
+continuing arc keeps phi, :func:`needle_ompl.geometry.arc_apply`). The chain's end must pass
+through the target: its offset from the target across the end tangent vanishes (2 equations;
+along the tangent the controller's stopping rule absorbs what is left, :mod:`.run`), and when
+the scene fixes it, so does the end tangent's component across the arrival direction (2 more).
+Gauss-Newton on the pieces' bend vectors with the minimum-norm step in the metric
+sum_j l_j n_j^2 |db_j|^2, where n_j is the internal force the piece will carry
+(F_p + mu f_c d_j, d_j its distance from the tip at the end of the insertion): f_perp =
+kappa n, so the step puts its curvature where the shaft is least loaded, late in the
+insertion. A piece whose |b| would pass its limit is held at it: the reachable
+curvature, and with a bottleneck cap C the curvature C / n_j at which the piece's f_perp would
+reach C (the caller tries rising caps, so a correction first tries to stay within the plan's own
+bottleneck).
 The correction is accepted when the end meets the target within ``TOLERANCE`` (and the
 direction within the target cone) after at most ``ITERATIONS`` steps; the caller checks it for
 collisions and costs it.
@@ -22,16 +27,15 @@ import math
 import numba
 import numpy as np
 
-from ..geometry import arc_apply
 from ..planners.rgrrt_tree import backward_arc
-from .arcs import Arc, bend_direction
+from .arcs import Arc, arc_apply, bend_direction
 
 PIECE = 10.0
 """mm: longest piece of the corrected rest of the plan."""
 ITERATIONS = 4
 """Gauss-Newton steps at most."""
 TOLERANCE = 0.01
-"""mm: the corrected chain ends this close to the target."""
+"""mm: the corrected chain's end passes this close to the target (across its tangent)."""
 _DB = 1e-6
 """1/mm: finite-difference step on a bend vector component."""
 
@@ -66,17 +70,19 @@ def chain_end(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray):
 
 @numba.njit(cache=True)
 def _residual(p, R, x, ell, target, target_R, fixed):
-    """Residual of the chain of bend vectors x (2m,): end position - target, and with a fixed
-    arrival direction the end tangent across the target frame."""
+    """Residual of the chain of bend vectors x (2m,): the end's offset from the target across
+    its tangent (end frame x, y), and with a fixed arrival direction the end tangent across the
+    target frame."""
     for j in range(ell.size):
         bx, by = x[2 * j], x[2 * j + 1]
         p, R = backward_arc(p, R, math.hypot(bx, by), math.atan2(by, bx), -ell[j])
-    r = np.empty(5 if fixed else 3)
-    r[:3] = p - target
+    r = np.empty(4 if fixed else 2)
+    d = p - target
+    r[0] = d[0] * R[0, 0] + d[1] * R[1, 0] + d[2] * R[2, 0]
+    r[1] = d[0] * R[0, 1] + d[1] * R[1, 1] + d[2] * R[2, 1]
     if fixed:
-        t = R[:, 2]
-        r[3] = t @ target_R[:, 0]
-        r[4] = t @ target_R[:, 1]
+        r[2] = R[0, 2] * target_R[0, 0] + R[1, 2] * target_R[1, 0] + R[2, 2] * target_R[2, 0]
+        r[3] = R[0, 2] * target_R[0, 1] + R[1, 2] * target_R[1, 1] + R[2, 2] * target_R[2, 1]
     return r
 
 
@@ -93,41 +99,46 @@ def _linearised(p, R, x, ell, target, target_R, fixed):
 
 
 def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target: np.ndarray,
-            target_R: np.ndarray | None, F_p: float, mu_f_c: float, reach: float, cone: float
-            ) -> tuple[np.ndarray, float] | None:
-    """Corrected bend vectors and the end's distance to the target, or None when no
-    correction within ``reach`` meets it (module docstring); ``target_R``: the arrival frame,
-    None when the direction is free; ``F_p``, ``mu_f_c`` (mN, mN/mm) the load's weights."""
+            target_R: np.ndarray | None, F_p: float, mu_f_c: float, reach: float, cone: float,
+            cap: float = math.inf) -> tuple[np.ndarray, float, float] | None:
+    """The best corrected bend vectors within ``reach`` and ``cap``, the end's offset from the
+    target across its tangent (the caller accepts it within ``TOLERANCE``) and that offset
+    before the correction, or None when no iterate meets the arrival cone (module docstring);
+    ``target_R``: the arrival frame, None when the direction is free; ``F_p``, ``mu_f_c`` (mN,
+    mN/mm) the load's weights."""
     if b.shape[0] == 0:
         return None
     distal = np.cumsum(ell[::-1])[::-1] - ell
     n = F_p + mu_f_c * (distal + ell / 2.0)
+    limit = np.minimum(reach, cap / (F_p + mu_f_c * (distal + ell)))
     w = np.repeat(1.0 / (ell * n * n), 2)
     x = b.ravel().copy()
     held = np.zeros(x.size, bool)
     fixed = target_R is not None
     frame = target_R if fixed else np.eye(3)
     best = None
+    before = math.nan
     for _ in range(ITERATIONS + 1):
         r, J = _linearised(p, R, x, ell, target, frame, fixed)
-        miss = float(np.linalg.norm(r[:3]))
-        met = not fixed or float(np.linalg.norm(r[3:])) <= cone
+        miss = float(np.linalg.norm(r[:2]))
+        before = miss if math.isnan(before) else before
+        met = not fixed or float(np.linalg.norm(r[2:])) <= cone
         if met and (best is None or miss < best[1]):
-            best = (x.reshape(-1, 2).copy(), miss)
+            best = (x.reshape(-1, 2).copy(), miss, before)
         if miss <= TOLERANCE and met:
             break
         wk = np.where(held, 0.0, w)
         A = (J * wk) @ J.T
         try:
             step = -wk * (J.T @ np.linalg.solve(A + 1e-12 * np.trace(A) * np.eye(r.size), r))
-        except np.linalg.LinAlgError:
-            return None
+        except np.linalg.LinAlgError:  # every piece held: nothing left to move
+            break
         x = x + step
         k2 = x.reshape(-1, 2)
         norm = np.linalg.norm(k2, axis=1)
-        over = norm > reach
+        over = norm > limit
         if over.any():
-            k2[over] *= (reach / norm[over])[:, None]
+            k2[over] *= (limit[over] / norm[over])[:, None]
             held |= np.repeat(over, 2)
     return best
 

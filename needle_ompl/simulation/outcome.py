@@ -18,11 +18,13 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 
 from .. import force
 from ..geometry import arc_points
 from ..path import NeedlePath
+from ..planners.rgrrt_tree import backward_arc
 from ..problem import NeedleProblem
 from .sensing import angle_between
 
@@ -39,14 +41,39 @@ def point_at(path: NeedlePath, s: float) -> tuple[np.ndarray, np.ndarray]:
     return P[0], T[0]
 
 
-def outcome(problem: NeedleProblem, path: NeedlePath) -> tuple[NeedlePath, dict[str, Any]]:
-    """The executed path (ended where the controller stopped it) and its measurements."""
+@numba.njit(cache=True)
+def centreline_points(kappa, phi, length, p0, R0, spacing):
+    """Centreline points (m, 3) every <= ``spacing`` mm of every segment, joins and the tip
+    included: the points of :meth:`needle_ompl.path.NeedlePath.sample`, compiled (an executed
+    shaft has hundreds of short segments)."""
+    total = 0
+    for j in range(length.size):
+        total += max(1, math.ceil(length[j] / spacing))
+    out = np.empty((total + 1, 3))
+    p, R = p0.copy(), R0.copy()
+    m = 0
+    for j in range(length.size):
+        count = max(1, math.ceil(length[j] / spacing))
+        for i in range(count):
+            q, _ = backward_arc(p, R, kappa[j], phi[j], -length[j] * i / count)
+            out[m] = q
+            m += 1
+        p, R = backward_arc(p, R, kappa[j], phi[j], -length[j])
+    out[m] = p
+    return out
+
+
+def outcome(problem: NeedleProblem, path: NeedlePath, shear: bool = True
+            ) -> tuple[NeedlePath, dict[str, Any]]:
+    """The executed path (ended where the controller stopped it) and its measurements; without
+    ``shear`` the shear depth (the costliest of them) is left None."""
     scene = problem.scene
     if path.n_segments:
         tip, tangent = point_at(path, path.total_length)
     else:
         tip, tangent = path.start_position, path.start_rotation[:, 2]
-    pts = path.sample(SPACING).points
+    pts = centreline_points(path.curvature, path.bend_angle, path.length, path.start_position,
+                            path.start_rotation, SPACING)
     clear = [float(ob.clearance(pts).min()) for ob in scene.obstacles]
     least = min(clear, default=math.inf)
     model = scene.force_model
@@ -64,7 +91,7 @@ def outcome(problem: NeedleProblem, path: NeedlePath) -> tuple[NeedlePath, dict[
         "contact": bool(least < needle.diameter / 2.0),
         "peak_force": force.bottleneck_cost(k, ell, model, tis),
         "insertion_force": force.insertion_force(k, ell, model, tis),
-        "shear_depth": None if model.f_shear is None
+        "shear_depth": None if model.f_shear is None or not shear
         else force.shear_depth(k, ell, model, model.f_shear, tis),
         "max_curvature": float(path.curvature.max()) if path.n_segments else 0.0,
     }

@@ -25,23 +25,22 @@ errors 10 % smaller and arrival angles twice as large, 0.03 rad errors 20 % larg
 
 from __future__ import annotations
 
+import copy
 import math
-import os
 import time
 
 import numpy as np
 
 from ..collision import CHECK_SPACING
 from ..force import UNSTARTED
-from ..geometry import arc_apply
 from ..path import NeedlePath
 from ..planners.rgrrt_tree import Tree, backward_arc, nearest_reachable
 from ..problem import NeedleProblem
-from .arcs import Arc, bend_direction, same_angle
+from .arcs import Arc, arc_apply, bend_direction, same_angle
 from .connect import PrefixEnvelope, connections, with_prefix
 from .sensing import trace
 
-CONE = float(os.environ.get("CONE", "0.01"))
+CONE = 0.01
 """rad: largest angle between arc 2's end tangent and the tangent of the node it joins."""
 TARGET_CONE = 0.05
 """rad: the same at the target when the scene fixes the arrival direction."""
@@ -66,6 +65,11 @@ CHECKED = 64
 """Cheapest connections collision-checked per replan before giving up on them."""
 EXACT_TISSUE = 8
 """Feasible connections re-costed exactly in heterogeneous tissue."""
+
+
+_INITIAL: list = []
+"""The last (problem, plan, initial tree) built: the runs of one plan (risk, simulate) start
+from the same tree, so it is built once per process and copied."""
 
 
 class Prefix:
@@ -103,14 +107,21 @@ class Replanner:
         s = problem.scene
         self.kappa_max = s.needle.kappa_max
         self.max_length = s.needle.max_length
-        frames = plan.frames()
+        self.reach = self.kappa_max
+        self.free_node = 0 if problem.free_target_direction else -1
+        self.cone_cos = math.cos(CONE)
+        self.target_cone_cos = math.cos(TARGET_CONE)
+        last = _INITIAL[0] if _INITIAL else None
+        if last is not None and last[0] is problem and last[1] is plan:
+            self.tree, self.branch_k, self.grow_key = copy.deepcopy(last[2])
+            return
         self.tree = Tree()
         self.branch_k = np.zeros(self.tree.pos.shape[0])
         """Per node: the largest curvature on its branch to the target."""
-        self.reach = self.kappa_max
         self.grow_key = np.zeros(self.tree.pos.shape[0])
         """Per node: its cost-to-come if its branch bends at most ``reach``, else inf (the
         nodes a tree extension of this replan may start from)."""
+        frames = plan.frames()
         p_end, R_end = frames[-1]
         root_R = R_end if problem.free_target_direction else problem.target_rotation
         self.tree.add(s.target, root_R, UNSTARTED, UNSTARTED, 0.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0)
@@ -119,10 +130,8 @@ class Replanner:
             p, R = frames[j]
             node = self.add_arc(p, R, float(plan.curvature[j]), float(plan.bend_angle[j]),
                                 float(plan.length[j]), node)
-        self.free_node = 0 if problem.free_target_direction else -1
-        self.cone_cos = math.cos(CONE)
-        self.target_cone_cos = math.cos(TARGET_CONE)
         self.warm()
+        _INITIAL[:] = [(problem, plan, copy.deepcopy((self.tree, self.branch_k, self.grow_key)))]
 
     def warm(self) -> None:
         """Run every compiled kernel of a replan once (a connection from the target's own
@@ -194,10 +203,11 @@ class Replanner:
         frames = [arc_apply(p, R, k, phi, ell) for k, phi, ell in arcs]
         return (np.array(arcs), np.array([f[0] for f in frames]), np.array([f[1] for f in frames]))
 
-    def replan(self, p: np.ndarray, R: np.ndarray, prefix: Prefix, factor: float, budget: float
-               ) -> tuple[list[Arc], float] | None:
+    def replan(self, p: np.ndarray, R: np.ndarray, prefix: Prefix, factor: float, budget: float,
+               grow_limit: int = GROW_LIMIT) -> tuple[list[Arc], float] | None:
         """The cheapest completion from tip frame (p, R) and its cost over the whole insertion,
-        or None if none is found within ``budget`` seconds. ``factor``: the estimated ratio of
+        or None if none is found within ``budget`` seconds and ``grow_limit`` tree extensions.
+        ``factor``: the estimated ratio of
         executed to commanded curvature, so the needle reaches factor x kappa_max at most (and
         the prefix bent factor x its commanded curvature)."""
         deadline = time.perf_counter() + budget
@@ -210,7 +220,7 @@ class Replanner:
         pre = PrefixEnvelope(*prefix.arrays(factor), self.params).arrays()
         best = self._connect(arcs, fan_p, fan_R, 0, self.tree.n, pre, inserted, depth_left, reach)
         tries = 0
-        while tries < (GROW_LIMIT if best is None else IMPROVE) and time.perf_counter() < deadline:
+        while tries < (grow_limit if best is None else IMPROVE) and time.perf_counter() < deadline:
             tries += 1
             j = self._grow(p, R, depth_left, reach, math.inf if best is None else best[3])
             if j < 0:
@@ -259,13 +269,17 @@ class Replanner:
                      for f, i, a, _ in found]
         return min(found, key=lambda c: c[3])
 
-    def arc_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float) -> bool:
+    def arc_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float,
+               radius: float | None = None) -> bool:
+        """The forward arc stays in bounds, in the insertion region and ``radius`` (default:
+        the planning tube's) clear of every obstacle."""
         prob = self.problem
         if length <= 0.0:
             return True
         end, _ = arc_apply(p, R, kappa, phi, length)
         return (prob.in_bounds(end) and prob.region.arc_inside(p, R, kappa, phi, length)
-                and prob.world.arc_free(p, R, kappa, phi, length, prob.radius, CHECK_SPACING))
+                and prob.world.arc_free(p, R, kappa, phi, length,
+                                        prob.radius if radius is None else radius, CHECK_SPACING))
 
     def _exact_cost(self, arc1, p_m, R_m, arc2, i: int, pre) -> float:
         """Whole-insertion cost of a connection with the tissue each arc crosses."""

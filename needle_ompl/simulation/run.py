@@ -28,14 +28,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..geometry import arc_apply
+from .. import force
 from ..path import NeedlePath
 from ..problem import NeedleProblem
-from .arcs import Arc, arcs_of_path, bevel_angle, merged_segments, same_angle
+from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, merged_segments, same_angle
 from .correction import TOLERANCE, as_arcs, correct, pieces
 from .needle import TrueNeedle, Uncertainty
-from .replanner import TARGET_CONE, Prefix, Replanner
-from .sensing import WINDOW, angle_between, fit_factor, fit_tip, model_sd, read_sensor, trace
+from .replanner import GROW_LIMIT, TARGET_CONE, Prefix, Replanner
+from .sensing import WINDOW, SensorNoise, angle_between, fit_factor, fit_tip, model_sd, read_sensor, trace
 
 STEP = 0.5
 """Longest tip step (mm)."""
@@ -45,6 +45,18 @@ EXTEND = 10.0
 """mm the last arc may continue past the plan's end while the tip still approaches the target."""
 MIN_REMAINING = STEP
 """mm: with less of the plan left, no replan starts."""
+LOCAL_REPLAN_EVERY = 10.0
+"""mm between replans of a locally correcting loop: each correction spends force, so fewer
+trade accuracy for force (the README's risk-accuracy frontier, ``scripts/bench_risk.py``)."""
+LOCAL_GROW_LIMIT = 100
+"""Tree extensions of a locally correcting loop's fallback replan (counted, not timed: the same
+seed gives the same run on any machine, whatever its load; about 10 ms)."""
+CAPS = (1.0, 1.5, 2.5, math.inf)
+"""Local correction: bottleneck caps tried in turn, in units of the plan's own bottleneck; each
+piece may bend at most cap / n (n: its load), so corrections move to where n is small."""
+CORRECTION_CLEARANCE = 0.5
+"""Share of the needle's clearance a local correction must keep from obstacles (it stays close
+to a plan that kept all of it; the tree replanner keeps all)."""
 STOP_AHEAD = 1e-3
 """mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
 
@@ -97,8 +109,8 @@ class _Insertion:
                  seed: int) -> None:
         self.problem, self.plan, self.u, self.loop = problem, plan, u, loop
         self.scene = problem.scene
-        g_needle, self.g_sensor, g_plan = (np.random.default_rng(s)
-                                           for s in np.random.SeedSequence(seed).spawn(3))
+        g_needle, g_sensor, g_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+        self.sensor_noise = SensorNoise(g_sensor)
         self.needle = TrueNeedle(u, self.scene.needle.kappa_max, self.scene.needle.max_length, g_needle)
         self.replanner = None if loop.open_loop else Replanner(problem, plan, g_plan)
         self.p, self.R = plan.start_position.copy(), plan.start_rotation.copy()
@@ -119,6 +131,12 @@ class _Insertion:
                                                          u.phi_sd)) ** 2
         self.depth = 0.0
         self.next_replan = loop.replan_every
+        P = problem.params
+        self.uniform_tissue = (P.mu_rot, P.mu_norot, P.f_c)
+        """(mu_rot, mu_norot, f_c) the controller assumes where the tissue is uniform; in a
+        tissue field, that at the middle of each commanded step."""
+        self.plan_cost = force.bottleneck_cost(plan.curvature, plan.length, problem.params, plan.tissue)
+        """The plan's nominal bottleneck (mN/mm), the unit of the local correction's caps."""
 
     def run(self) -> Execution:
         while self.depth < self.scene.needle.max_length - 1e-9:
@@ -169,13 +187,17 @@ class _Insertion:
             ell = min(ell, self.next_replan - self.depth)
         k_cmd = min(arc.kappa / self.factor, self.scene.needle.kappa_max)
         k_true = self.needle.curvature(k_cmd, self.depth)
-        mid, _ = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell / 2.0)
+        if self.problem.tissue is None:
+            tissue = self.uniform_tissue
+        else:
+            mid, _ = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell / 2.0)
+            tissue = tuple(float(x) for x in self.problem.tissue.values(mid[None, :])[0])
         self.p, self.R = arc_apply(self.p, self.R, k_true, self.phi_true, ell)
         self.pb, self.Rb = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell)
-        self.prefix.add(k_cmd, ell, _tissue_at(self.problem, mid))
+        self.prefix.add(k_cmd, ell, tissue)
         self.commanded.append((k_cmd, self.phi_cmd, ell))
         self.executed.append((k_true, self.phi_true, ell))
-        self.readings.append(read_sensor(self.p, self.R, self.u.sensor_sd, self.g_sensor))
+        self.readings.append(read_sensor(self.p, self.R, self.u.sensor_sd, self.sensor_noise.next()))
         self.depth += ell
         self.left -= ell
         if self.left <= 1e-9:
@@ -194,22 +216,34 @@ class _Insertion:
         self.pb, self.Rb = pe, Re
         return on_plan
 
-    def _local_correction(self, pe: np.ndarray, Re: np.ndarray) -> list[Arc] | None:
-        """The rest of the plan corrected locally from the estimate, if that meets the target
-        within reach and free of obstacles."""
+    def _local_correction(self, pe: np.ndarray, Re: np.ndarray) -> tuple[list[Arc], bool] | None:
+        """The rest of the plan corrected locally from the estimate, free of obstacles, and
+        whether it meets the target (within TOLERANCE); a correction that does not is returned
+        only if it at least halves the miss. None: nothing usable."""
         reach = self.scene.needle.kappa_max * min(1.0, self.factor)
         b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, Re, bevel_angle)
         P = self.problem.params
-        found = correct(pe, Re, b, ell, self.scene.target,
-                        None if self.problem.free_target_direction else self.problem.target_rotation,
-                        P.F_p_rot, P.mu_rot * P.f_c, reach, math.sin(TARGET_CONE))
-        if found is None or found[1] > TOLERANCE:
+        arrival = None if self.problem.free_target_direction else self.problem.target_rotation
+        best = None
+        for cap in CAPS:
+            found = correct(pe, Re, b, ell, self.scene.target, arrival, P.F_p_norot, P.mu_norot * P.f_c,
+                            reach, math.sin(TARGET_CONE), cap * self.plan_cost)
+            if found is not None and (best is None or found[1] < best[1]):
+                best = found
+            if best is not None and best[1] <= TOLERANCE:
+                break
+        if best is None or not (best[1] <= TOLERANCE or best[1] <= 0.5 * best[2]):
             return None
-        arcs, frames = as_arcs(pe, Re, found[0], ell)
-        if not all(self.replanner.arc_ok(q, Q, a.kappa, math.atan2(*reversed(bv)), a.length)
-                   for a, (q, Q), bv in zip(arcs, frames, found[0], strict=True)):
+        arcs, frames = as_arcs(pe, Re, best[0], ell)
+        radius = self.scene.needle.diameter / 2.0 + CORRECTION_CLEARANCE * self.scene.needle.clearance
+        if not all(self.replanner.arc_ok(q, Q, a.kappa, math.atan2(*reversed(bv)), a.length, radius)
+                   for a, (q, Q), bv in zip(arcs, frames, best[0], strict=True)):
             return None
-        return arcs
+        return arcs, best[1] <= TOLERANCE
+
+    def _adopt(self, arcs: list[Arc], t0: float, outcome: str) -> None:
+        self.arcs, self.started, self.left = arcs, False, arcs[0].length
+        self.replans.append(Replan(self.depth, time.perf_counter() - t0, outcome))
 
     def _replan(self) -> None:
         """Estimate factor and tip; keep the plan if the tip is on it, else correct it locally
@@ -219,28 +253,23 @@ class _Insertion:
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
         pe, Re = self.pb, self.Rb
-        if self.loop.local:
-            arcs = self._local_correction(pe, Re)
-            if arcs is not None:
-                self.arcs, self.started, self.left = arcs, False, arcs[0].length
-                self.replans.append(Replan(self.depth, time.perf_counter() - t0, "corrected"))
-                return
-        budget = self.loop.replan_time - (time.perf_counter() - t0)
-        found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget)
+        local = self._local_correction(pe, Re) if self.loop.local else None
+        if local is not None and local[1]:
+            self._adopt(local[0], t0, "corrected")
+            return
+        # a locally correcting loop bounds its fallback by extensions alone (reproducible)
+        budget = math.inf if self.loop.local else self.loop.replan_time - (time.perf_counter() - t0)
+        found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget,
+                                      LOCAL_GROW_LIMIT if self.loop.local else GROW_LIMIT)
         if found is None:
-            self.replans.append(Replan(self.depth, time.perf_counter() - t0, "kept"))
+            if local is not None:  # no connection: the partial correction is the best there is
+                self._adopt(local[0], t0, "corrected")
+            else:
+                self.replans.append(Replan(self.depth, time.perf_counter() - t0, "kept"))
             return
         self.arcs, cost = found
         self.started, self.left = False, self.arcs[0].length
         self.replans.append(Replan(self.depth, time.perf_counter() - t0, "new", cost))
-
-
-def _tissue_at(problem: NeedleProblem, point: np.ndarray) -> tuple[float, float, float]:
-    """(mu_rot, mu_norot, f_c) the controller assumes at a point of its commanded shaft."""
-    if problem.tissue is None:
-        P = problem.params
-        return P.mu_rot, P.mu_norot, P.f_c
-    return tuple(float(x) for x in problem.tissue.values(point[None, :])[0])
 
 
 def _estimate(steps: np.ndarray, readings, factor: float, plan: NeedlePath, weight: float):

@@ -45,15 +45,32 @@ MODEL_FLOOR = 0.02
 _DF = 1e-3
 
 
-def read_sensor(p: np.ndarray, R: np.ndarray, sd: float, rng: np.random.Generator
+def read_sensor(p: np.ndarray, R: np.ndarray, sd: float, z: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """One noisy reading (position, unit tangent) of the true tip frame (p, R)."""
+    """One noisy reading (position, unit tangent) of the true tip frame (p, R), from five
+    standard normal draws ``z`` (:class:`SensorNoise`)."""
     if sd <= 0.0:
         return p.copy(), R[:, 2].copy()
-    e = rng.normal(0.0, sd, 3)
-    tilt = rng.normal(0.0, sd / BASELINE, 2)
-    t = R[:, 2] + tilt[0] * R[:, 0] + tilt[1] * R[:, 1]
-    return p + e, t / np.linalg.norm(t)
+    t = R[:, 2] + (sd / BASELINE) * (z[3] * R[:, 0] + z[4] * R[:, 1])
+    return p + sd * z[:3], t / math.sqrt(float(t @ t))
+
+
+class SensorNoise:
+    """The sensor's standard normal draws, five per reading, taken from ``rng`` in blocks
+    (the same numbers, in the same order, as five at a time)."""
+
+    BLOCK = 256
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.block = np.empty((0, 5))
+        self.used = 0
+
+    def next(self) -> np.ndarray:
+        if self.used == self.block.shape[0]:
+            self.block, self.used = self.rng.standard_normal((self.BLOCK, 5)), 0
+        self.used += 1
+        return self.block[self.used - 1]
 
 
 def kabsch(A: np.ndarray, B: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,99 @@
+"""Local correction of the rest of a plan against independent computations: forward
+propagation with the geometry module, and a constrained minimiser of the same weighted norm."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from needle_ompl.geometry import arc_apply
+from needle_ompl.simulation.arcs import Arc, bevel_angle
+from needle_ompl.simulation.correction import PIECE, TOLERANCE, as_arcs, correct, pieces
+
+F_P, MU_FC = 171.4, 11.8
+
+
+def _end(p, R, b, ell):
+    for (bx, by), length in zip(b, ell, strict=True):
+        p, R = arc_apply(p, R, math.hypot(bx, by), math.atan2(by, bx), float(length))
+    return p, R
+
+
+def _lateral(q, Q, target):
+    """The target's offset from the end across the end tangent (independent of the kernel)."""
+    d = q - target
+    return np.array([d @ Q[:, 0], d @ Q[:, 1]])
+
+
+def _weights(ell):
+    distal = np.cumsum(ell[::-1])[::-1] - ell
+    n = F_P + MU_FC * (distal + ell / 2.0)
+    return np.repeat(ell * n * n, 2)
+
+
+def test_pieces_cut_the_plan_and_keep_its_end():
+    p, R = np.zeros(3), np.eye(3)
+    arcs = [Arc(0.004, 35.0, np.array([1.0, 0.0, 0.0])), Arc(0.015, 12.0, np.array([0.0, 1.0, 0.0]))]
+    b, ell = pieces(arcs, 35.0, 0.0, False, R, bevel_angle)
+    assert ell.max() <= PIECE + 1e-12 and ell.sum() == pytest.approx(47.0)
+    q, Q = _end(p, R, b, ell)
+    ref_p, ref_R = arc_apply(p, R, 0.004, 0.0, 35.0)
+    phi2 = bevel_angle(np.array([0.0, 1.0, 0.0]), ref_R)
+    ref_p, ref_R = arc_apply(ref_p, ref_R, 0.015, phi2, 12.0)
+    assert np.allclose(q, ref_p, atol=1e-9) and np.allclose(Q, ref_R, atol=1e-9)
+
+
+def test_correction_meets_the_target_with_the_least_force_weighted_change():
+    p, R = np.zeros(3), np.eye(3)
+    ell = np.full(4, 10.0)
+    b = np.zeros((4, 2))
+    target = np.array([0.8, -0.5, 39.95])
+    found = correct(p, R, b, ell, target, None, F_P, MU_FC, 0.02, 0.05)
+    assert found is not None and found[1] <= TOLERANCE
+    x, _, before = found
+    assert before == pytest.approx(math.hypot(0.8, 0.5), rel=1e-3)
+    q, Q = _end(p, R, x, ell)
+    assert np.linalg.norm(_lateral(q, Q, target)) <= TOLERANCE  # checked with the geometry module
+    # the same problem by SLSQP: minimise the weighted norm subject to meeting the target
+    w = _weights(ell)
+    meets = {"type": "eq", "fun": lambda v: _lateral(*_end(p, R, v.reshape(-1, 2), ell), target)}
+    meets = {"type": "eq", "fun": lambda v: _lateral(*_end(p, R, v.reshape(-1, 2), ell), target)}
+    res = minimize(lambda v: float(w @ v**2), np.zeros(8), method="SLSQP", constraints=meets,
+                   options={"ftol": 1e-14, "maxiter": 500})
+    assert res.success
+    assert np.allclose(x.ravel(), res.x, atol=2e-5)
+
+
+def test_a_cap_keeps_every_piece_below_it_and_pushes_curvature_distally():
+    p, R = np.zeros(3), np.eye(3)
+    ell = np.full(6, 10.0)
+    target = np.array([1.5, 0.0, 59.9])
+    free = correct(p, R, np.zeros((6, 2)), ell, target, None, F_P, MU_FC, 0.02, 0.05)
+    load = F_P + MU_FC * (np.cumsum(ell[::-1])[::-1])  # at each piece's proximal end
+    peak_free = float(np.max(np.linalg.norm(free[0], axis=1) * load))
+    cap = 0.9 * peak_free
+    capped = correct(p, R, np.zeros((6, 2)), ell, target, None, F_P, MU_FC, 0.02, 0.05, cap)
+    assert capped is not None and capped[1] <= TOLERANCE
+    assert np.all(np.linalg.norm(capped[0], axis=1) * load <= cap * (1 + 1e-9))
+    assert np.linalg.norm(capped[0][0]) < np.linalg.norm(free[0][0])
+    # a cap no correction can keep leaves the target missed
+    tight = correct(p, R, np.zeros((6, 2)), ell, target, None, F_P, MU_FC, 0.02, 0.05, 0.3 * peak_free)
+    assert tight[1] > TOLERANCE
+    # as arcs, the pieces reproduce the same chain
+    arcs, frames = as_arcs(p, R, capped[0], ell)
+    q, Q = p, R
+    for a, (fp, fR) in zip(arcs, frames, strict=True):
+        assert np.allclose(fp, q) and np.allclose(fR, Q)
+        phi = 0.0 if a.bend is None else bevel_angle(a.bend, Q)
+        q, Q = arc_apply(q, Q, a.kappa, phi, a.length)
+    assert np.linalg.norm(_lateral(q, Q, target)) <= TOLERANCE
+
+
+def test_an_unreachable_target_gives_none():
+    p, R = np.zeros(3), np.eye(3)
+    found = correct(p, R, np.zeros((2, 2)), np.full(2, 10.0), np.array([15.0, 0.0, 12.0]), None,
+                    F_P, MU_FC, 0.02, 0.05)
+    assert found is None or found[1] > TOLERANCE
