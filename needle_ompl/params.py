@@ -139,9 +139,10 @@ class ForceParams:
             return None
         if self.f_shear_log_sd is None:
             return float(peak > self.f_shear)
-        from .fitting.shear_probability import p_damage
-
-        return p_damage(peak, self.f_shear, self.f_shear_log_sd)
+        if peak <= 0.0:
+            return 0.0
+        z = math.log(peak / self.f_shear) / self.f_shear_log_sd
+        return 0.5 * math.erfc(-z / math.sqrt(2.0))
 
 
 def check(p: ForceParams, source: str) -> None:

@@ -247,3 +247,13 @@ def write_json_atomic(path: str | Path, obj: Mapping[str, Any] | list) -> None:
 
 def save(path: str | Path, needle_path: NeedlePath) -> None:
     write_json_atomic(path, needle_path.to_dict())
+
+
+def check_plan_scene(plan: Mapping[str, Any], source: str, insertion: np.ndarray, target: np.ndarray,
+                     scene_name: str) -> None:
+    """A plan file made on the scene with this insertion point and target (its ``scene`` block,
+    where present, agrees to 1e-6 mm); else InputError naming the field."""
+    info = plan.get("scene") or {}
+    for key, value in (("insertion", insertion), ("target", target)):
+        if key in info and not np.allclose(np.asarray(info[key], float), value, atol=1e-6):
+            raise InputError(source, f"scene.{key}", f"does not match the scene {scene_name}")

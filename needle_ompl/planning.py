@@ -46,6 +46,8 @@ class PlanResult:
     interrupted: bool = False
     tree: np.ndarray | None = None
     """RG-RRT's final search tree as (M, 2, 3) node-to-parent segments (mm), when kept."""
+    solutions: list[NeedlePath] = field(default_factory=list)
+    """Every solution found, in order (each cheaper than the last); ``path`` is the last."""
 
     @property
     def solved(self) -> bool:
@@ -113,7 +115,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         child = np.flatnonzero(tree.parent[:tree.n] >= 0)
         edges = np.stack([tree.pos[tree.parent[child]], tree.pos[child]], axis=1)
     return PlanResult(scene, objective, planner, seed, time_budget, epsilon, driver.best_path,
-                      list(driver.trace), stats, stop["interrupted"], edges)
+                      list(driver.trace), stats, stop["interrupted"], edges, list(driver.solutions))
 
 
 def _main_thread() -> bool:

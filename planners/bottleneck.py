@@ -57,6 +57,8 @@ class BottleneckPlanner(ob.Planner):
         self.on_solution = on_solution
         self.trace: list[TraceEntry] = []
         self.best_path: NeedlePath | None = None
+        self.solutions: list[NeedlePath] = []
+        """Every solution of the search, in the order found (each cheaper than the last)."""
         self.first_solution_time: float | None = None
         self._keeps_tree = hasattr(inner, "tree")
         self._pdef: ob.ProblemDefinition | None = None
@@ -74,6 +76,7 @@ class BottleneckPlanner(ob.Planner):
         self._pdef = None
         self.trace = []
         self.best_path = None
+        self.solutions = []
         self.first_solution_time = None
 
     def _prepare_inner(self) -> ob.ProblemDefinition:
@@ -120,6 +123,7 @@ class BottleneckPlanner(ob.Planner):
                                needle_path.total_length, prob.threshold.value, cost)
             self.trace.append(entry)
             self.best_path = needle_path
+            self.solutions.append(needle_path)
             if self.first_solution_time is None:
                 self.first_solution_time = entry.time
             self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())

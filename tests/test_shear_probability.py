@@ -15,8 +15,13 @@ from needle_ompl.cli import main
 from needle_ompl.errors import InputError
 from needle_ompl.fitting import rundata
 from needle_ompl.fitting.gelbench import BenchConfig, simulate_run
-from needle_ompl.fitting.shear_probability import (censored_mle, fit_shear_probability, log_likelihood,
-                                                   p_damage, thresholds)
+from needle_ompl.fitting.shear_probability import (
+    censored_mle,
+    fit_shear_probability,
+    log_likelihood,
+    p_damage,
+    thresholds,
+)
 
 
 def _sample(rng, n, median, s, censor_at):

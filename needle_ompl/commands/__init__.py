@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("plan_cmd",
              "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"),
     "plot": ("plot_cmd", "write figures of plans: force profiles, cost versus time, projections (PNG, PDF)"),
+    "risk": ("risk_cmd", "the distribution of a plan's executed peak shaft force under needle and sensing "
+             "noise: CVaR, P(damage), P(contact), target error"),
     "scene": ("scene_cmd", "generate a scene file (random-spheres, from-segmentation, lung-phantom, "
                            "chest-ct) or derive vessels from a CT"),
     "simulate": ("simulate_cmd", "execute plans under curvature and sensing uncertainty, replanning for "

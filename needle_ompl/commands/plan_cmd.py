@@ -14,8 +14,9 @@ from ..errors import InputError
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene YAML/JSON")
-    parser.add_argument("--cost", choices=("force", "length"), default="force",
-                        help="objective: bottleneck shaft force (default) or insertion length")
+    parser.add_argument("--cost", choices=("force", "length", "risk"), default="force",
+                        help="objective: bottleneck shaft force (default), insertion length, or risk "
+                        "(the force plan of least executed CVaR under the noise options)")
     parser.add_argument("--planner", default="rgrrt",
                         help="inner planner: rgrrt (default), ompl-rrt, ompl-est, ompl-kpiece")
     parser.add_argument("--time", type=float, default=10.0, metavar="SECONDS", help="time budget")
@@ -25,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view", action="store_true", help="open the viewer on the result")
     parser.add_argument("--tree", action="store_true",
                         help="store RG-RRT's search tree in the plan (drawn by the viewer)")
+    from .risk_cmd import add_noise_arguments
+
+    add_noise_arguments(parser, "--risk-runs", None, "--risk-seed")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,6 +45,11 @@ def run(args: argparse.Namespace) -> int:
     if args.planner not in plugins.names("planners"):
         raise InputError("--planner", "", f"unknown planner {args.planner!r} "
                          f"(known: {', '.join(plugins.names('planners'))})")
+    from .risk_cmd import spec_from_args
+
+    spec = spec_from_args(args, args.risk_runs if args.risk_runs is not None else 1)
+    if args.risk_runs is None:
+        spec = None
     t_load = time.perf_counter()
     scene = scene_mod.load(args.scene)
     load_time = time.perf_counter() - t_load
@@ -54,12 +63,26 @@ def run(args: argparse.Namespace) -> int:
             print(f"\r  {entry.time:7.2f} s  best max force {entry.max_force:10.4g} mN/mm  "
                   f"length {entry.length:8.3f} mm", end="", file=sys.stderr, flush=True)
 
-    result = planning.plan(scene, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
-                           keep_tree=args.tree)
+    if args.cost == "risk":
+        from ..simulation.needle import Uncertainty
+        from ..simulation.risk_plan import plan_for_risk
+
+        noise = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
+        result = plan_for_risk(scene, args.planner, args.time, args.seed, args.epsilon, noise, args.alpha,
+                               on_solution=show, keep_tree=args.tree)
+    else:
+        result = planning.plan(scene, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
+                               keep_tree=args.tree)
     if live and result.trace:
         print(file=sys.stderr)
     result.stats["load_time"] = load_time
     plan = planning.plan_to_dict(result)
+    if spec is not None and result.solved:
+        from ..simulation.risk import assess
+        from .risk_cmd import describe, workers_of
+
+        plan["risk"] = assess(args.scene, plan, spec, None, workers_of(args, spec.runs))
+        print(f"risk: {describe(plan['risk'])}")
     if out is not None:
         write_json_atomic(out, plan)
     iters = result.stats.get("iterations")

@@ -1,9 +1,10 @@
 """`needle-ompl simulate SCENE`: execute plans under curvature and sensing uncertainty, with
 force-aware replanning from the sensed tip (or open loop), many runs, resumable.
 
-    simulate SCENE.yaml|lung|spheres --runs N --time T [--envs E] [--kappa-sd S] [--kappa-noise S2]
-             [--phi-sd A] [--sensor-sd E] [--replan-every D] [--replan-time R] [--cost force|length]
-             [--open-loop] [--correction tree|local] [--plan PLAN.json] [--seed K]
+    simulate SCENE.yaml|lung|spheres --runs N (--time T | --plan PLAN.json) [--envs E]
+             [--kappa-sd S] [--kappa-noise S2] [--phi-sd A] [--sensor-sd E] [--replan-every D]
+             [--replan-time R] [--cost force|length|risk] [--open-loop] [--correction tree|local]
+             [--seed K]
              [--workers W | --scheduler ADDR] --out DIR [--resume]
 
 ``lung`` is the shipped lung phantom, ``spheres`` the paper's random sphere scenes (``--envs``
@@ -24,10 +25,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", metavar="SCENE", help="scene file, 'lung' (the shipped phantom) or "
                         "'spheres' (the random sphere generator, --envs scenes)")
     parser.add_argument("--runs", type=int, required=True, help="simulated insertions per scene")
-    parser.add_argument("--time", type=float, required=True, help="seconds for each scene's initial plan")
+    parser.add_argument("--time", type=float, default=None,
+                        help="seconds for each scene's initial plan (required unless --plan)")
     parser.add_argument("--envs", type=int, default=1, help="sphere scenes (with 'spheres'; default 1)")
-    parser.add_argument("--cost", choices=("force", "length"), default="force",
-                        help="objective of the initial plan and of every replan (default force)")
+    parser.add_argument("--cost", choices=("force", "length", "risk"), default="force",
+                        help="objective of the initial plan and of every replan (default force); risk: "
+                        "the force plan of least executed CVaR90 under this noise, corrected locally")
     parser.add_argument("--kappa-sd", type=float, default=0.0, metavar="S",
                         help="relative sd of the needle's curvature, one factor per run (default 0)")
     parser.add_argument("--kappa-noise", type=float, default=0.0, metavar="S2",
@@ -36,14 +39,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sd of the bevel angle after each needle rotation (default 0)")
     parser.add_argument("--sensor-sd", type=float, default=0.0, metavar="MM",
                         help="sd of the sensed tip position per axis; tangent sd = this / 10 mm (default 0)")
-    parser.add_argument("--replan-every", type=float, default=2.0, metavar="MM",
-                        help="insertion between replans (default 2)")
+    parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
+                        help="insertion between replans (default 2; 10 with local correction)")
     parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",
                         help="longest replan; past it the previous plan is kept (default 0.1)")
     parser.add_argument("--open-loop", action="store_true", help="execute the initial plan unchanged")
-    parser.add_argument("--correction", choices=("tree", "local"), default="tree",
+    parser.add_argument("--correction", choices=("tree", "local"), default=None,
                         help="closed loop: replan through the tree every time (default), or first "
-                        "correct the rest of the plan locally, its curvature where the shaft is least loaded")
+                        "correct the rest of the plan locally, its curvature where the shaft is least "
+                        "loaded (default with --cost risk)")
     parser.add_argument("--plan", metavar="PLAN.json", help="execute this plan instead of planning "
                         "(a scene file only)")
     parser.add_argument("--seed", type=int, default=0, help="seed of plans and runs (default 0)")
@@ -62,11 +66,18 @@ def simulation_from_args(args: argparse.Namespace):
     scene = {"lung": default_lung_scene()}.get(args.scene, args.scene)
     if scene != SPHERES:
         scene = str(Path(scene).resolve())
+    from ..simulation.run import LOCAL_REPLAN_EVERY
+
     protocol = protocol_from_args(args).changes() if scene == SPHERES else None
-    return Simulation(scene, args.runs, args.time, args.envs, args.cost, args.seed, args.kappa_sd,
-                      args.kappa_noise, args.phi_sd, args.sensor_sd, args.replan_every, args.replan_time,
-                      args.open_loop, protocol, None if args.plan is None else str(Path(args.plan).resolve()),
-                      args.correction)
+    if args.time is None and args.plan is None:
+        raise InputError("--time", "", "required unless --plan gives the plan")
+    correction = args.correction or ("local" if args.cost == "risk" else "tree")
+    every = args.replan_every if args.replan_every is not None else (
+        LOCAL_REPLAN_EVERY if correction == "local" else 2.0)
+    return Simulation(scene, args.runs, args.time if args.time is not None else 1.0, args.envs, args.cost,
+                      args.seed, args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd, every,
+                      args.replan_time, args.open_loop, protocol,
+                      None if args.plan is None else str(Path(args.plan).resolve()), correction)
 
 
 def run(args: argparse.Namespace) -> int:

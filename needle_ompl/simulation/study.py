@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..path import write_json_atomic
 from ..studies.jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
+from .risk import cvar
 
 SIMULATION = "simulation.json"
 RESULTS = "results.jsonl"
@@ -78,7 +79,8 @@ class Simulation:
     def loop(self):
         from .run import Loop
 
-        return Loop(self.replan_every, self.replan_time, self.open_loop, self.correction == "local")
+        return Loop(self.replan_every, self.replan_time, self.open_loop,
+                    self.correction == "local" or self.cost == "risk")
 
     def jobs(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(self.envs) for r in range(self.runs)]
@@ -91,8 +93,8 @@ def check(sim: Simulation) -> None:
     if sim.correction not in CORRECTIONS:
         raise InputError("--correction", "", f"must be one of {', '.join(CORRECTIONS)}, "
                          f"got {sim.correction!r}")
-    if sim.cost not in OBJECTIVES:
-        raise InputError("--cost", "", f"must be one of {', '.join(OBJECTIVES)}, got {sim.cost!r}")
+    if sim.cost not in (*OBJECTIVES, "risk"):
+        raise InputError("--cost", "", f"must be one of {', '.join(OBJECTIVES)}, risk, got {sim.cost!r}")
     for flag, value in (("--runs", sim.runs), ("--envs", sim.envs)):
         if value < 1:
             raise InputError(flag, "", f"must be >= 1, got {value}")
@@ -111,8 +113,24 @@ def check(sim: Simulation) -> None:
             raise InputError("--envs", "", "only the sphere generator has several scenes")
     elif sim.plan is not None:
         raise InputError("--plan", "", "a plan file goes with a scene file, not the sphere generator")
-    if sim.plan is not None and not Path(sim.plan).is_file():
+    if sim.plan is not None:
+        check_plan(sim)
+
+
+def check_plan(sim: Simulation) -> None:
+    """The ``--plan`` file is a plan with a solution, valid for the scene and made on it."""
+    from ..path import PLAN_FORMAT, check_plan_scene, from_dict, read_json
+
+    if not Path(sim.plan).is_file():
         raise InputError(sim.plan, "", "plan file not found")
+    body = read_json(sim.plan)
+    if not isinstance(body, dict) or body.get("format") != PLAN_FORMAT:
+        raise InputError(sim.plan, "format", "not a needle-ompl plan file")
+    if not body.get("segments"):
+        raise InputError(sim.plan, "segments", "the plan holds no solution")
+    scene = scene_of(sim, 0)
+    from_dict(body, sim.plan, scene.needle.kappa_max)
+    check_plan_scene(body, sim.plan, scene.insertion, scene.target, sim.scene)
 
 
 def scene_of(sim: Simulation, index: int):
@@ -126,7 +144,7 @@ def scene_of(sim: Simulation, index: int):
 def _problem(sim: Simulation, index: int):
     from ..problem import NeedleProblem
 
-    return NeedleProblem(scene_of(sim, index), sim.cost)
+    return NeedleProblem(scene_of(sim, index), "force" if sim.cost == "risk" else sim.cost)
 
 
 def plan_file(folder: Path, index: int) -> Path:
@@ -148,7 +166,13 @@ def make_plans(sim: Simulation, folder: Path) -> None:
             body = read_json(sim.plan)
             from_dict(body, sim.plan, scene.needle.kappa_max)  # a malformed plan fails here, naming its field
         else:
-            body = plan_to_dict(plan(scene, sim.cost, "rgrrt", sim.time, sim.seed + i))
+            if sim.cost == "risk":
+                from .risk_plan import plan_for_risk
+
+                result = plan_for_risk(scene, "rgrrt", sim.time, sim.seed + i, u=sim.uncertainty())
+            else:
+                result = plan(scene, sim.cost, "rgrrt", sim.time, sim.seed + i)
+            body = plan_to_dict(result)
             if body.get("interrupted"):
                 raise KeyboardInterrupt
         write_json_atomic(out, body)
@@ -281,12 +305,6 @@ def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, worke
         summary["simulation"] = sim.to_dict()
         write_json_atomic(folder / SUMMARY, summary)
     return summary
-
-
-def cvar(values: np.ndarray, level: float = 0.9) -> float:
-    """Mean of the worst (largest) 1 - level fraction, at least one value."""
-    v = np.sort(values)[::-1]
-    return float(v[: max(1, math.ceil((1.0 - level) * v.size))].mean())
 
 
 def summarise(records: list[dict[str, Any]], total: int) -> dict[str, Any]:

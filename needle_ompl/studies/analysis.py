@@ -90,7 +90,7 @@ def summarise(records: Sequence[dict[str, Any]], envs: int, budget: float) -> di
     solved_length = sum(1 for r in by_scene.values() if r.get("length", {}).get("solved"))
     summary: dict[str, Any] = {
         "envs": envs,
-        "finished_envs": sum(1 for r in by_scene.values() if len(r) == 2),
+        "finished_envs": sum(1 for r in by_scene.values() if "force" in r and "length" in r),
         "time_budget": budget,
         "solved": len(fr),
         "solved_force": solved_force,
@@ -105,6 +105,18 @@ def summarise(records: Sequence[dict[str, Any]], envs: int, budget: float) -> di
         t = sps.ttest_1samp(lr, 1.0)
         summary["length_ratio"]["t_test_mean_eq_1"] = {"statistic": float(t.statistic),
                                                       "p_value": float(t.pvalue)}
+    risk = [v for v in by_scene.values() if v.get("risk", {}).get("solved")]
+    if risk:
+        ranked = [v["risk"]["stats"]["ranking"] for v in risk if v["risk"]["stats"].get("ranking")]
+        both = [(v["risk"]["max_force"], v["force"]["max_force"]) for v in risk
+                if v.get("force", {}).get("solved") and v["force"]["max_force"] > 0]
+        summary["risk"] = {
+            "solved": len(risk),
+            "ranked": len(ranked),
+            # the ranking's first candidate is the force objective's own plan
+            "cvar_ratio": describe([min(c["cvar"] for c in k) / k[0]["cvar"] for k in ranked]),
+            "nominal_ratio": describe([r / f for r, f in both]),
+        }
     grid = time_grid(records, budget)
     rows = []
     for t in grid:

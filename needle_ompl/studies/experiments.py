@@ -56,9 +56,14 @@ class Study:
     scene: str | None = None
     protocol: dict[str, Any] | None = None
     """Sphere-protocol choices that differ from the default (``spheres`` studies); None: default."""
+    risk: bool = False
+    """A third arm: the risk objective (:mod:`needle_ompl.simulation.risk_plan`, its default noise)."""
+
+    def objectives(self) -> tuple[str, ...]:
+        return (*OBJECTIVES, "risk") if self.risk else OBJECTIVES
 
     def jobs(self) -> list[tuple[int, str]]:
-        return [(i, obj) for i in range(self.envs) for obj in OBJECTIVES]
+        return [(i, obj) for i in range(self.envs) for obj in self.objectives()]
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": STUDY_FORMAT, "version": 1, **asdict(self)}
@@ -125,7 +130,12 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     scene = study_scene(study, index)
     seed = study.seed + index
-    result = plan(scene, objective, study.planner, study.time, seed, study.epsilon)
+    if objective == "risk":
+        from ..simulation.risk_plan import plan_for_risk
+
+        result = plan_for_risk(scene, study.planner, study.time, seed, study.epsilon)
+    else:
+        result = plan(scene, objective, study.planner, study.time, seed, study.epsilon)
     body = plan_to_dict(result)
     keep = ("solved", "max_force", "length", "insertion_force", "shear_depth", "trace", "start",
             "segments", "stats", "interrupted", "needle", "force_model")

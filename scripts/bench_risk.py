@@ -1,0 +1,251 @@
+"""Benchmark: the risk objective against the force and length objectives, executed closed loop.
+
+    .venv/bin/python scripts/bench_risk.py [--out out/bench_risk] [--scenes 20] [--envs 30]
+        [--runs 20] [--time 2] [--anatomy-time 5] [--workers 2] [--risk-runs 200]
+
+Noise ``--kappa-sd 0.15 --kappa-noise 0.1 --phi-sd 0.05 --sensor-sd 0.3``. Scenes: the first
+``--scenes`` sphere scenes (seeds 0.. of ``--envs``) that all three objectives plan in
+``--time`` s, the shipped lung phantom and the chest CT (``--anatomy-time`` s plans). Each
+(scenes, objective) is one ``needle-ompl simulate`` process, ``--runs`` runs per scene, run r of
+scene i with the same seed in every objective (paired runs): force (the baseline: force plans,
+tree replanning every 2 mm), risk (``--cost risk``: force plans ranked by executed CVaR90, local
+correction every 10 mm) and length. Then:
+
+- P(damage): a shear threshold distribution fitted (``fit --method shear-probability``) to 35
+  SYNTHETIC gel-bench runs of the scenes' force model (threshold log-sd 0.15), applied to every
+  executed peak;
+- ``risk``: on the first three sphere scenes' risk plans, ``risk PLAN --runs K --seed 1000``
+  (timed) against ``simulate --plan PLAN --runs K --seed 2000`` (held-out seeds);
+- the risk-accuracy frontier: the risk plans of the sphere scenes executed with local correction
+  every 2, 5, 10 (the default) and 20 mm.
+
+Prints the tables of the README (also ``OUT/table.md``, ``OUT/bench.json``) and writes the
+figures ``OUT/risk_distributions.png`` and ``OUT/risk_frontier.png``. Rerunning continues.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from needle_ompl import params as params_mod  # noqa: E402
+from needle_ompl.simulation.risk import cvar  # noqa: E402
+from needle_ompl.simulation.study import load_simulation  # noqa: E402
+from needle_ompl.viz.simulation_figures import distribution_figure  # noqa: E402
+
+NOISE = ["--kappa-sd", "0.15", "--kappa-noise", "0.1", "--phi-sd", "0.05", "--sensor-sd", "0.3"]
+ARMS = ("force", "risk", "length")
+FRONTIER = (2.0, 5.0, 10.0, 20.0)
+CLI = str(Path(sys.executable).with_name("needle-ompl"))
+ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+
+
+def cli(*args: str, capture: bool = False) -> str:
+    r = subprocess.run([CLI, *args], check=True, text=True, env=ENV,
+                       stdout=subprocess.PIPE if capture else subprocess.DEVNULL)
+    return r.stdout if capture else ""
+
+
+def simulate(folder: Path, scene: str, args, cost: str, envs: int, budget: float, extra=()) -> list[dict]:
+    cmd = ["simulate", scene, "--runs", str(args.runs), "--time", str(budget), "--cost", cost, *NOISE,
+           "--workers", str(args.workers), "--out", str(folder), *extra]
+    if scene == "spheres":
+        cmd += ["--envs", str(envs)]
+    if (folder / "simulation.json").exists():
+        cmd.append("--resume")
+    cli(*cmd)
+    return [r for r in load_simulation(folder)[1] if r.get("planned")]
+
+
+def fitted_shear(out: Path) -> params_mod.ForceParams:
+    """The shear distribution fitted to 35 synthetic bench runs of the scenes' model."""
+    fit = out / "shear_fit.json"
+    if not fit.exists():
+        truth = out / "truth.json"
+        truth.write_text(json.dumps(params_mod.PRESETS["shear-double"].to_dict()))
+        cli("bench-data", "--runs", "35", "--seed", "0", "--params", str(truth), "--threshold-sd", "0.15",
+            "--out", str(out / "gel_bench"))
+        cli("fit", str(out / "gel_bench"), "--method", "shear-probability", "--model", "double",
+            "--params", str(truth), "--out", str(fit))
+    return params_mod.load(fit)
+
+
+def arm_stats(recs: list[dict], shear: params_mod.ForceParams) -> dict:
+    err = np.array([r["target_error"] for r in recs])
+    peak = np.array([r["peak_force"] for r in recs])
+    nominal = np.array([r["plan_max_force"] for r in recs])
+    hz = [float(np.median(1.0 / np.asarray(r["replan_times"]))) for r in recs if r["replan_times"]]
+    return {"runs": len(recs), "error_median": float(np.median(err)),
+            "error_q90": float(np.quantile(err, 0.9)),
+            "contact": int(sum(r["contact"] for r in recs)), "peak_median": float(np.median(peak)),
+            "peak_q90": float(np.quantile(peak, 0.9)), "cvar90": cvar(peak),
+            "p_damage": float(np.mean([shear.p_damage(float(p)) for p in peak])),
+            "peak_over_nominal": float(np.median(peak / nominal)),
+            "replan_hz": float(np.median(hz)) if hz else None}
+
+
+def per_scene_cvar_ratio(risk: list[dict], force: list[dict]) -> list[float]:
+    out = []
+    for i in sorted({r["scene"] for r in risk}):
+        a = np.array([r["peak_force"] for r in risk if r["scene"] == i])
+        b = np.array([r["peak_force"] for r in force if r["scene"] == i])
+        if a.size and b.size:
+            out.append(cvar(a) / cvar(b))
+    return out
+
+
+def risk_calibration(out: Path, folder: Path, scenes: list[int], args, shear_file: Path) -> list[dict]:
+    """``risk`` (timed) against ``simulate`` on held-out seeds, on sphere scenes' risk plans."""
+    rows = []
+    for i in scenes:
+        scene_file = out / "scenes" / f"sphere_{i}.yaml"
+        scene_file.parent.mkdir(exist_ok=True)
+        if not scene_file.exists():
+            cli("scene", "random-spheres", "--seed", str(i), "--out", str(scene_file))
+        body = json.loads((folder / "plans" / f"scene_{i}.json").read_text())
+        body["scene"]["source"] = str(scene_file)
+        plan = out / "scenes" / f"risk_plan_{i}.json"
+        plan.write_text(json.dumps(body))
+        t0 = time.perf_counter()
+        block = json.loads(cli("risk", str(plan), "--runs", str(args.risk_runs), "--seed", "1000",
+                               *NOISE, "--params", str(shear_file), "--workers", str(args.workers),
+                               "--json", capture=True))
+        wall = time.perf_counter() - t0
+        sim = out / "calibration" / f"scene_{i}"
+        if (sim / "simulation.json").exists():
+            shutil.rmtree(sim)
+        cli("simulate", str(scene_file), "--plan", str(plan), "--runs", str(args.risk_runs),
+            "--seed", "2000", "--cost", "risk", *NOISE, "--workers", str(args.workers), "--out", str(sim))
+        peaks = np.array([r["peak_force"] for r in load_simulation(sim)[1]])
+        shear = params_mod.load(shear_file)
+        rows.append({"scene": i, "risk_wall": wall, "risk_cvar": block["cvar"],
+                     "simulate_cvar": cvar(peaks), "risk_p_damage": block["p_damage"],
+                     "simulate_p_damage": float(np.mean([shear.p_damage(float(p)) for p in peaks]))})
+    return rows
+
+
+def frontier(out: Path, risk_folder: Path, args, envs: int, shear) -> list[dict]:
+    rows = []
+    for every in FRONTIER:
+        folder = out / "frontier" / f"every_{every:g}"
+        if not (folder / "plans").exists():
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copytree(risk_folder / "plans", folder / "plans")
+        recs = simulate(folder, "spheres", args, "risk", envs, args.time, ("--replan-every", str(every)))
+        s = arm_stats(recs, shear)
+        s.update({"replan_every": every, "default": every == 10.0})
+        rows.append(s)
+    return rows
+
+
+def frontier_figure(rows: list[dict], base: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.0))
+    x = [r["error_q90"] for r in rows]
+    y = [r["cvar90"] for r in rows]
+    ax.plot(x, y, "o-", color="#2a7f62")
+    for r in rows:
+        ax.annotate(f"every {r['replan_every']:g} mm" + (" (default)" if r["default"] else ""),
+                    (r["error_q90"], r["cvar90"]), textcoords="offset points", xytext=(6, 4), fontsize=8)
+    ax.set_xlabel("target error q90 (mm)")
+    ax.set_ylabel("executed peak f_perp CVaR90 (mN/mm)")
+    ax.set_title("risk objective: replan interval of the local correction", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        fig.savefig(f"{base}.{ext}", dpi=150)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(ROOT / "out" / "bench_risk"))
+    ap.add_argument("--scenes", type=int, default=20)
+    ap.add_argument("--envs", type=int, default=30)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--time", type=float, default=2.0)
+    ap.add_argument("--anatomy-time", type=float, default=5.0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--risk-runs", type=int, default=200)
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    shear = fitted_shear(out)
+    from needle_ompl.scenes.chest_ct import materialise
+
+    chest = str(materialise(out / "chest_ct"))
+    groups = {}
+    for name, scene, envs, budget in (("spheres", "spheres", args.envs, args.time),
+                                      ("lung", "lung", 1, args.anatomy_time),
+                                      ("chest CT", chest, 1, args.anatomy_time)):
+        recs = {arm: simulate(out / name.replace(" ", "_") / arm, scene, args, arm, envs, budget)
+                for arm in ARMS}
+        keep = sorted(set.intersection(*({r["scene"] for r in v} for v in recs.values())))[: args.scenes]
+        groups[name] = {arm: [r for r in v if r["scene"] in keep] for arm, v in recs.items()}
+    report: dict = {"args": vars(args), "shear": shear.to_dict(), "groups": {}}
+    lines = ["| scenes | objective | runs | target error median / q90 (mm) | contact runs | peak f_perp "
+             "median / q90 / CVaR90 (mN/mm) | executed peak / plan bottleneck (median) | P(damage) | "
+             "replan Hz per run (median) |", "|---|---|---|---|---|---|---|---|---|"]
+    ratios = []
+    for name, g in groups.items():
+        n = len({r["scene"] for r in g["force"]})
+        report["groups"][name] = {arm: arm_stats(v, shear) for arm, v in g.items()}
+        ratios += per_scene_cvar_ratio(g["risk"], g["force"])
+        for arm in ARMS:
+            s = report["groups"][name][arm]
+            hz = "-" if s["replan_hz"] is None else f"{s['replan_hz']:.0f}"
+            lines.append(f"| {name} ({n}) | {arm} | {s['runs']} | {s['error_median']:.3f} / "
+                         f"{s['error_q90']:.3f} | {s['contact']} | {s['peak_median']:.2f} / "
+                         f"{s['peak_q90']:.2f} / {s['cvar90']:.2f} | {s['peak_over_nominal']:.2f} | "
+                         f"{100 * s['p_damage']:.2f} % | {hz} |")
+    report["cvar_ratio_risk_over_force"] = {"median": float(np.median(ratios)), "scenes": len(ratios),
+                                            "q25": float(np.quantile(ratios, 0.25)),
+                                            "q75": float(np.quantile(ratios, 0.75))}
+    distribution_figure({f"{arm} objective": groups["spheres"][arm] for arm in ARMS},
+                        out / "risk_distributions",
+                        f"spheres: {args.runs} runs per scene, kappa sd 0.15, noise 0.1/mm, bevel 0.05 rad, "
+                        "sensor 0.3 mm")
+    sphere_scenes = sorted({r["scene"] for r in groups["spheres"]["risk"]})
+    shear_file = out / "shear_fit.json"
+    report["calibration"] = risk_calibration(out, out / "spheres" / "risk", sphere_scenes[:3], args,
+                                             shear_file)
+    report["frontier"] = frontier(out, out / "spheres" / "risk", args, args.envs, shear)
+    frontier_figure(report["frontier"], out / "risk_frontier")
+    r = report["cvar_ratio_risk_over_force"]
+    lines += ["", f"executed CVaR90, risk / force objective, per scene (paired runs): median "
+              f"{r['median']:.3f} (quartiles {r['q25']:.3f}-{r['q75']:.3f}) over {r['scenes']} scenes", "",
+              "| scene | risk wall (s) | CVaR90 risk / simulate | P(damage) risk / simulate |",
+              "|---|---|---|---|"]
+    for c in report["calibration"]:
+        lines.append(f"| sphere {c['scene']} | {c['risk_wall']:.1f} | {c['risk_cvar']:.2f} / "
+                     f"{c['simulate_cvar']:.2f} | {100 * c['risk_p_damage']:.2f} % / "
+                     f"{100 * c['simulate_p_damage']:.2f} % |")
+    lines += ["", "| replan every (mm) | target error median / q90 | peak median / CVaR90 | contacts | "
+              "replan Hz |", "|---|---|---|---|---|"]
+    for f in report["frontier"]:
+        lines.append(f"| {f['replan_every']:g}{' (default)' if f['default'] else ''} | "
+                     f"{f['error_median']:.3f} / {f['error_q90']:.3f} | {f['peak_median']:.2f} / "
+                     f"{f['cvar90']:.2f} | {f['contact']} | {f['replan_hz']:.0f} |")
+    text = "\n".join(lines)
+    (out / "table.md").write_text(text + "\n")
+    (out / "bench.json").write_text(json.dumps(report, indent=1) + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

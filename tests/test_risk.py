@@ -1,0 +1,138 @@
+"""The risk of a plan (``needle-ompl risk``, ``plan --risk-runs``, ``--cost risk``): CVaR against a
+sorted-sample computation, zero noise against the plan's own bottleneck, the same executions as
+``simulate`` on the same seeds, and bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from needle_ompl import params
+from needle_ompl.cli import main
+from needle_ompl.simulation.risk import KEYS, cvar, statistics
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "scenes" / "default.yaml"
+NOISE = ["--kappa-sd", "0.15", "--kappa-noise", "0.1", "--phi-sd", "0.05", "--sensor-sd", "0.3"]
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    out = tmp_path_factory.mktemp("risk") / "plan.json"
+    assert main(["plan", str(SCENE), "--time", "0.3", "--seed", "1", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.mark.parametrize("alpha", [0.5, 0.9, 0.95, 0.99])
+def test_cvar_is_the_mean_of_the_worst_tail(alpha):
+    rng = np.random.default_rng(3)
+    for n in (1, 7, 20, 201):
+        v = rng.lognormal(2.0, 0.4, n)
+        worst = np.sort(v)[n - max(1, round((1 - alpha) * n + 0.4999999)):]
+        assert cvar(v, alpha) == pytest.approx(worst.mean(), rel=1e-12)
+
+
+def test_statistics_against_numpy_and_the_log_normal_cdf():
+    rng = np.random.default_rng(0)
+    peaks, errors = rng.lognormal(2.5, 0.3, 50), rng.uniform(0, 1, 50)
+    contacts = np.zeros(50, bool)
+    contacts[:3] = True
+    model = dataclasses.replace(params.PRESETS["shear-double"], f_shear_log_sd=0.2)
+    block = statistics(peaks, errors, contacts, 0.9, model, 0)
+    assert set(KEYS) <= set(block)
+    assert block["peak_median"] == pytest.approx(np.median(peaks))
+    assert block["peak_q90"] == pytest.approx(np.quantile(peaks, 0.9))
+    assert block["cvar"] == pytest.approx(np.sort(peaks)[-5:].mean())
+    assert block["cvar_ci"][0] <= block["cvar"] <= block["cvar_ci"][1]
+    assert block["p_damage"] == pytest.approx(np.mean(norm.cdf(np.log(peaks / 17.6) / 0.2)))
+    assert block["p_contact"] == pytest.approx(0.06)
+    fixed = statistics(peaks, errors, contacts, 0.9, params.PRESETS["shear-double"], 0)
+    assert fixed["p_damage"] == pytest.approx(np.mean(peaks > 17.6))
+
+
+def test_zero_noise_gives_the_plans_own_bottleneck(planned, capsys):
+    zero = ["--kappa-sd", "0", "--kappa-noise", "0", "--phi-sd", "0", "--sensor-sd", "0"]
+    assert main(["risk", str(planned), "--runs", "3", *zero, "--workers", "1", "--json"]) == 0
+    block = json.loads(capsys.readouterr().out)
+    plan = json.loads(planned.read_text())
+    for key in ("peak_median", "peak_q90", "cvar"):
+        assert block[key] == pytest.approx(plan["max_force"], rel=1e-9)
+    assert block["cvar_ci"] == pytest.approx([plan["max_force"]] * 2, rel=1e-9)
+    assert block["p_damage"] == float(plan["max_force"] > 17.6)
+    assert block["p_contact"] == 0.0 and block["target_error_q90"] < 1e-6
+
+
+def test_risk_runs_the_executions_of_simulate(planned, tmp_path, capsys):
+    """``risk --seed 7`` and ``simulate --plan --seed 7`` with the same noise and controller
+    execute the same runs: the same statistics from their peaks and errors."""
+    assert main(["risk", str(planned), "--runs", "4", "--seed", "7", *NOISE, "--workers", "2", "--json"]) == 0
+    block = json.loads(capsys.readouterr().out)
+    out = tmp_path / "sim"
+    assert main(["simulate", str(SCENE), "--plan", str(planned), "--runs", "4", "--seed", "7", *NOISE,
+                 "--correction", "local", "--workers", "1", "--out", str(out)]) == 0
+    recs = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    peaks = np.array([r["peak_force"] for r in recs])
+    errors = np.array([r["target_error"] for r in recs])
+    assert block["peak_median"] == pytest.approx(np.median(peaks), rel=1e-12)
+    assert block["cvar"] == pytest.approx(peaks.max(), rel=1e-12)
+    assert block["target_error_median"] == pytest.approx(np.median(errors), rel=1e-12)
+    assert block["p_contact"] == pytest.approx(np.mean([r["contact"] for r in recs]))
+
+
+def test_plan_risk_runs_writes_the_block(tmp_path, capsys):
+    out = tmp_path / "p.json"
+    assert main(["plan", str(SCENE), "--time", "0.3", "--risk-runs", "3", *NOISE, "--workers", "1",
+                 "--out", str(out)]) == 0
+    assert "risk:" in capsys.readouterr().out
+    block = json.loads(out.read_text())["risk"]
+    assert set(KEYS) <= set(block) and block["runs"] == 3 and block["noise"]["loop"] == "closed"
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["--alpha", "1.5"], "--alpha"), (["--alpha", "0"], "--alpha"), (["--runs", "0"], "--runs"),
+    (["--kappa-sd", "-0.1"], "--kappa-sd"), (["--sensor-sd", "nan"], "--sensor-sd"),
+    (["--replan-every", "0"], "--replan-every")])
+def test_bad_risk_options_exit_2_naming_the_option(planned, tmp_path, capsys, args, names):
+    assert main(["risk", str(planned), *args]) == 2
+    assert names in capsys.readouterr().err
+    # the same options on plan --risk-runs: nothing planned, nothing written
+    out = tmp_path / "p.json"
+    plan_args = ["--risk-runs", "0"] if args[0] == "--runs" else ["--risk-runs", "3", *args]
+    assert main(["plan", str(SCENE), "--time", "0.2", *plan_args, "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_a_plan_whose_scene_is_missing_or_different_is_refused(planned, tmp_path, capsys):
+    body = json.loads(planned.read_text())
+    missing = tmp_path / "missing.json"
+    missing.write_text(json.dumps({**body, "scene": {**body["scene"], "source": str(tmp_path / "no.yaml")}}))
+    assert main(["risk", str(missing), "--runs", "2"]) == 2
+    assert "not found" in capsys.readouterr().err
+    moved = tmp_path / "moved.json"
+    moved.write_text(json.dumps({**body, "scene": {**body["scene"], "target": [0.0, 0.0, 50.0]}}))
+    assert main(["risk", str(moved), "--runs", "2"]) == 2
+    assert "scene.target" in capsys.readouterr().err
+    log_sd = tmp_path / "bad_params.json"
+    log_sd.write_text(json.dumps({**params.PRESETS["shear-double"].to_dict(), "f_shear_log_sd": 0.0}))
+    assert main(["risk", str(planned), "--runs", "2", "--params", str(log_sd)]) == 2
+    assert "f_shear_log_sd" in capsys.readouterr().err
+
+
+def test_simulate_checks_its_plan_before_making_the_folder(planned, tmp_path, capsys):
+    bad = tmp_path / "truncated.json"
+    bad.write_text(planned.read_text()[:200])
+    for plan_file in (bad, SCENE):
+        out = tmp_path / f"sim_{plan_file.stem}"
+        assert main(["simulate", str(SCENE), "--plan", str(plan_file), "--runs", "1", "--out", str(out)]) == 2
+        assert not out.exists()
+    capsys.readouterr()
+    # the corrected command runs, and --plan needs no --time
+    out = tmp_path / "sim_ok"
+    assert main(["simulate", str(SCENE), "--plan", str(planned), "--runs", "1", "--workers", "1",
+                 "--out", str(out)]) == 0
+    assert (out / "results.jsonl").exists()
