@@ -136,3 +136,31 @@ def test_simulate_checks_its_plan_before_making_the_folder(planned, tmp_path, ca
     assert main(["simulate", str(SCENE), "--plan", str(planned), "--runs", "1", "--workers", "1",
                  "--out", str(out)]) == 0
     assert (out / "results.jsonl").exists()
+
+
+def test_the_viewer_legend_names_the_risk_block():
+    from needle_ompl.viz.colours import legend_png, risk_summary
+
+    block = {"runs": 200, "alpha": 0.9, "cvar": 12.345, "p_damage": 0.012, "target_error_q90": 0.61}
+    text = risk_summary({"risk": block})
+    assert text == "executed x200: CVaR90 12.3 mN/mm, P(damage) 1.2 %, error q90 0.61 mm"
+    assert risk_summary({}) == ""
+    plain, _ = legend_png([("force", (10, 20, 30), "peak 5 mN/mm")], [])
+    with_risk, _ = legend_png([("force", (10, 20, 30), f"peak 5 mN/mm; {text}")], [])
+    assert plain != with_risk
+
+
+def test_experiment_takes_the_risk_objective_as_a_third_arm(tmp_path):
+    out = tmp_path / "study"
+    assert main(["experiment", "scene", str(SCENE), "--runs", "1", "--time", "0.3", "--risk",
+                 "--workers", "1", "--out", str(out)]) == 0
+    recs = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert sorted(r["objective"] for r in recs) == ["force", "length", "risk"]
+    risk = next(r for r in recs if r["objective"] == "risk")
+    ranking = risk["stats"]["ranking"]
+    # the chosen plan is the candidate of least executed CVaR
+    best = min(ranking, key=lambda c: c["cvar"]) if ranking else None
+    if best is not None:
+        assert risk["max_force"] == pytest.approx(best["max_force"], rel=1e-9)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["risk"]["solved"] == 1

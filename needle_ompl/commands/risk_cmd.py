@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from .noise_options import add_uncertainty_arguments
 
 
 def add_noise_arguments(parser: argparse.ArgumentParser, runs_flag: str = "--runs",
@@ -28,14 +29,7 @@ def add_noise_arguments(parser: argparse.ArgumentParser, runs_flag: str = "--run
     parser.add_argument(runs_flag, type=int, default=runs_default, metavar="K",
                         help=f"executions (default {runs_default})" if runs_default else
                         "estimate the plan's risk from K executions and write it into the plan")
-    parser.add_argument("--kappa-sd", type=float, default=0.15, metavar="S",
-                        help="relative sd of the needle's curvature, one factor per run (default 0.15)")
-    parser.add_argument("--kappa-noise", type=float, default=0.1, metavar="S2",
-                        help="relative sd of curvature noise per mm of insertion (default 0.1)")
-    parser.add_argument("--phi-sd", type=float, default=0.05, metavar="RAD",
-                        help="sd of the bevel angle after each needle rotation (default 0.05)")
-    parser.add_argument("--sensor-sd", type=float, default=0.3, metavar="MM",
-                        help="sd of the sensed tip position per axis (default 0.3)")
+    add_uncertainty_arguments(parser, 0.15, 0.1, 0.05, 0.3)
     parser.add_argument("--loop", choices=("closed", "open"), default="closed")
     parser.add_argument("--correction", choices=("tree", "local"), default="local",
                         help="closed loop's corrections (see simulate; default local)")

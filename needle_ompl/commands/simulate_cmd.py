@@ -18,6 +18,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
+from .noise_options import add_uncertainty_arguments
 from .sphere_options import add_protocol_arguments, protocol_from_args
 
 
@@ -31,14 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cost", choices=("force", "length", "risk"), default="force",
                         help="objective of the initial plan and of every replan (default force); risk: "
                         "the force plan of least executed CVaR90 under this noise, corrected locally")
-    parser.add_argument("--kappa-sd", type=float, default=0.0, metavar="S",
-                        help="relative sd of the needle's curvature, one factor per run (default 0)")
-    parser.add_argument("--kappa-noise", type=float, default=0.0, metavar="S2",
-                        help="relative sd of curvature noise drawn per mm of insertion (default 0)")
-    parser.add_argument("--phi-sd", type=float, default=0.0, metavar="RAD",
-                        help="sd of the bevel angle after each needle rotation (default 0)")
-    parser.add_argument("--sensor-sd", type=float, default=0.0, metavar="MM",
-                        help="sd of the sensed tip position per axis; tangent sd = this / 10 mm (default 0)")
+    add_uncertainty_arguments(parser, 0.0, 0.0, 0.0, 0.0)
     parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
                         help="insertion between replans (default 2; 10 with local correction)")
     parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",

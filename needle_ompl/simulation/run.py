@@ -50,7 +50,8 @@ LOCAL_REPLAN_EVERY = 10.0
 trade accuracy for force (the README's risk-accuracy frontier, ``scripts/bench_risk.py``)."""
 LOCAL_GROW_LIMIT = 100
 """Tree extensions of a locally correcting loop's fallback replan (counted, not timed: the same
-seed gives the same run on any machine, whatever its load; about 10 ms)."""
+seed gives the same run on any machine, whatever its load; about 10 ms); when they find no
+connection, a second search of the replanner's full GROW_LIMIT follows."""
 CAPS = (1.0, 1.5, 2.5, math.inf)
 """Local correction: bottleneck caps tried in turn, in units of the plan's own bottleneck; each
 piece may bend at most cap / n (n: its load), so corrections move to where n is small."""
@@ -257,10 +258,13 @@ class _Insertion:
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
             return
-        # a locally correcting loop bounds its fallback by extensions alone (reproducible)
-        budget = math.inf if self.loop.local else self.loop.replan_time - (time.perf_counter() - t0)
-        found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget,
-                                      LOCAL_GROW_LIMIT if self.loop.local else GROW_LIMIT)
+        if self.loop.local:  # bounded by extensions alone (reproducible), a short search first
+            found = None
+            for limit in (LOCAL_GROW_LIMIT, GROW_LIMIT):
+                found = found or self.replanner.replan(pe, Re, self.prefix, self.factor, math.inf, limit)
+        else:
+            budget = self.loop.replan_time - (time.perf_counter() - t0)
+            found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget)
         if found is None:
             if local is not None:  # no connection: the partial correction is the best there is
                 self._adopt(local[0], t0, "corrected")

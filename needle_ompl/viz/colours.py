@@ -192,6 +192,18 @@ def plan_view(plan: Mapping[str, Any], source: str, label: str | None = None,
                     depth, colour, tree_edges(plan, source))
 
 
+def risk_summary(plan: Mapping[str, Any]) -> str:
+    """The plan's risk block (``plan --risk-runs``) in one phrase, or "" without one."""
+    block = plan.get("risk")
+    if not isinstance(block, Mapping) or block.get("cvar") is None:
+        return ""
+    damage = block.get("p_damage")
+    level = round(100 * float(block.get("alpha", 0.9)))
+    return (f"executed x{block.get('runs')}: CVaR{level} {float(block['cvar']):.3g} mN/mm"
+            + ("" if damage is None else f", P(damage) {100 * float(damage):.1f} %")
+            + f", error q90 {float(block.get('target_error_q90', float('nan'))):.2f} mm")
+
+
 def plan_views(plans: Sequence[tuple[Mapping[str, Any], str]], spacing: float = 0.5) -> list[PlanView]:
     """Views of several (plan, source) pairs with distinct labels and identity colours."""
     names = [str(p.get("objective") or Path(src).stem) for p, src in plans]

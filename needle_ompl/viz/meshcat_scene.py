@@ -62,6 +62,7 @@ from .colours import (
     insertion_frames,
     legend_png,
     map_colours,
+    risk_summary,
 )
 from .image_planes import Plane
 from .meshcat_anatomy import draw_plane, draw_segmentation
@@ -385,7 +386,7 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
         if q != opt.quantity:
             vis[f"{HUD}/colourbar_{q}"].set_property("visible", False)
     entries = [(v.label, v.colour, f"peak f\u22a5 {v.peak.cost:.3g} mN/mm, L {v.length:.1f} mm, "
-                f"n(0) {v.n[0]:.4g} mN") for v in views]
+                f"n(0) {v.n[0]:.4g} mN" + (f"; {r}" if (r := risk_summary(v.plan)) else "")) for v in views]
     notes = ["tube: needle + clearance, coloured by its force", "collar: plan colour; bead: peak f\u22a5"]
     if frames:
         notes.append("Open Controls > Animations > play: insertion")
