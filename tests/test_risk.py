@@ -104,6 +104,7 @@ def test_bad_risk_options_exit_2_naming_the_option(planned, tmp_path, capsys, ar
     out = tmp_path / "p.json"
     plan_args = ["--risk-runs", "0"] if args[0] == "--runs" else ["--risk-runs", "3", *args]
     assert main(["plan", str(SCENE), "--time", "0.2", *plan_args, "--out", str(out)]) == 2
+    assert ("--risk-runs" if args[0] == "--runs" else names) in capsys.readouterr().err
     assert not out.exists()
 
 

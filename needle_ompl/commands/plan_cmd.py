@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
                          f"(known: {', '.join(plugins.names('planners'))})")
     from .risk_cmd import spec_from_args
 
+    if args.risk_runs is not None and args.risk_runs < 1:
+        raise InputError("--risk-runs", "", f"must be >= 1, got {args.risk_runs}")
     spec = spec_from_args(args, args.risk_runs if args.risk_runs is not None else 1)
     if args.risk_runs is None:
         spec = None

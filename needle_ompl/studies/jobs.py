@@ -100,7 +100,8 @@ class Progress:
     ``describe(record)`` says what a finished job gave."""
 
     def __init__(self, total: int, done: int, describe: Callable[[dict[str, Any]], str],
-                 stream=sys.stderr) -> None:
+                 stream=None) -> None:
+        stream = sys.stderr if stream is None else stream  # the current one, not the one at import
         self.total, self.count, self.stream = total, done, stream
         self.describe = describe
         self.t0 = time.monotonic()
