@@ -77,8 +77,8 @@ def workers_of(args: argparse.Namespace, runs: int) -> int:
     return max(1, min(args.workers or os.cpu_count() or 1, runs))
 
 
-def plan_scene_file(plan: dict[str, Any], plan_file: str) -> str:
-    """The plan's scene file, checked to exist and to be the plan's scene."""
+def plan_scene_file(plan: dict[str, Any], plan_file: str):
+    """The plan's scene file and its scene, checked to exist and to be the plan's scene."""
     from .. import scene as scene_mod
     from ..path import check_plan_scene
 
@@ -93,7 +93,7 @@ def plan_scene_file(plan: dict[str, Any], plan_file: str) -> str:
         raise InputError(plan_file, "scene.source", f"scene file {source} not found")
     scene = scene_mod.load(path)
     check_plan_scene(plan, plan_file, scene.insertion, scene.target, str(path))
-    return str(path)
+    return str(path), scene
 
 
 def describe(block: dict[str, Any]) -> str:
@@ -107,7 +107,6 @@ def describe(block: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import scene as scene_mod
     from ..path import PLAN_FORMAT, from_dict, read_json
     from ..simulation.risk import assess
 
@@ -117,8 +116,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.plan, "format", "not a needle-ompl plan file")
     if not plan.get("segments"):
         raise InputError(args.plan, "segments", "the plan holds no solution")
-    scene_file = plan_scene_file(plan, args.plan)
-    from_dict(plan, args.plan, scene_mod.load(scene_file).needle.kappa_max)
+    scene_file, scene = plan_scene_file(plan, args.plan)
+    from_dict(plan, args.plan, scene.needle.kappa_max)
     if args.params is not None and not Path(args.params).is_file():
         raise InputError(args.params, "", "parameter file not found")
     block = assess(scene_file, plan, spec, args.params, workers_of(args, spec.runs))
