@@ -97,3 +97,27 @@ def test_an_unreachable_target_gives_none():
     found = correct(p, R, np.zeros((2, 2)), np.full(2, 10.0), np.array([15.0, 0.0, 12.0]), None,
                     F_P, MU_FC, 0.02, 0.05)
     assert found is None or found[1] > TOLERANCE
+
+
+def test_a_rejoin_meets_the_plan_ahead_and_loads_the_rest_of_the_plan():
+    """Pieces up to a point of the plan ahead: the chain's end lies on it across its tangent with
+    its tangent (geometry module), and a cap counts the plan beyond that point in each load."""
+    ell = np.full(3, 10.0)
+    p, R = np.array([0.6, -0.2, 0.0]), np.eye(3)  # the tip, off a plan along z
+    node, node_R = np.array([0.0, 0.0, 30.0]), np.eye(3)
+    beyond = 30.0
+    free = correct(p, R, np.zeros((3, 2)), ell, node, node_R, F_P, MU_FC, 0.02, math.sin(0.01),
+                   math.inf, beyond)
+    assert free is not None and free[1] <= TOLERANCE
+    q, Q = _end(p, R, free[0], ell)
+    assert np.linalg.norm(_lateral(q, Q, node)) <= TOLERANCE
+    assert math.acos(min(1.0, float(Q[:, 2] @ node_R[:, 2]))) <= 0.01
+    load = F_P + MU_FC * (np.cumsum(ell[::-1])[::-1] + beyond)  # proximal end, the rest included
+    cap = 0.95 * float(np.max(np.linalg.norm(free[0], axis=1) * load))
+    capped = correct(p, R, np.zeros((3, 2)), ell, node, node_R, F_P, MU_FC, 0.02, math.sin(0.01), cap,
+                     beyond)
+    assert capped is not None and capped[1] <= TOLERANCE
+    assert np.all(np.linalg.norm(capped[0], axis=1) * load <= cap * (1 + 1e-9))
+    # the same cap without the rest of the plan allows more curvature than the loads permit
+    short = correct(p, R, np.zeros((3, 2)), ell, node, node_R, F_P, MU_FC, 0.02, math.sin(0.01), cap)
+    assert np.max(np.linalg.norm(short[0], axis=1) * load) > cap * (1 + 1e-6)

@@ -23,11 +23,12 @@ from needle_ompl.problem import NeedleProblem
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 from needle_ompl.simulation.arcs import bevel_angle, merged_segments
 from needle_ompl.simulation.connect import PrefixEnvelope, with_prefix
+from needle_ompl.simulation.correction import pieces
 from needle_ompl.simulation.needle import Uncertainty
 from needle_ompl.simulation.outcome import outcome
 from needle_ompl.simulation.replanner import CONE, Prefix, Replanner
 from needle_ompl.simulation.risk import cvar
-from needle_ompl.simulation.run import Loop, simulate
+from needle_ompl.simulation.run import Loop, _Insertion, simulate
 from needle_ompl.simulation.sensing import fit_factor, fit_tip, kabsch, read_sensor, trace
 from needle_ompl.simulation.study import summarise
 
@@ -165,6 +166,28 @@ def test_closing_the_loop_hits_the_target(sphere_case):
     assert np.median(closed) < 0.5
     assert np.max(closed) < 1.0
     assert np.median(closed) < 0.3 * np.median(opened)
+
+
+def test_a_rejoin_returns_to_the_plan_and_ends_at_its_end(sphere_case):
+    """From a tip 0.4 mm off the plan, the rejoined rest of the plan, propagated with the
+    geometry module, reaches the plan's end (its target) and keeps clear of every sphere."""
+    scene, problem, path = sphere_case
+    ins = _Insertion(problem, path, NOISY, Loop(replan_every=10.0, local=True), 0)
+    planned = (ins.pb, ins.Rb)
+    pe = ins.pb + 0.4 * ins.Rb[:, 0]
+    b, ell = pieces(ins.arcs, ins.left, ins.phi_cmd, ins.started, ins.Rb, bevel_angle)
+    arcs = ins._rejoin(pe, ins.Rb, b, ell, planned, math.inf)
+    assert arcs is not None
+    q, Q = pe, ins.Rb
+    for a in arcs:
+        phi = 0.0 if a.bend is None else bevel_angle(a.bend, Q)
+        for s in np.linspace(0.0, a.length, 11)[1:]:
+            x, _ = arc_apply(q, Q, a.kappa, phi, s)
+            gap = min(np.linalg.norm(x - np.asarray(o.center)) - o.radius for o in scene.obstacles)
+            assert gap >= scene.needle.diameter / 2.0
+        q, Q = arc_apply(q, Q, a.kappa, phi, a.length)
+    end = path.frames()[-1][0]
+    assert np.linalg.norm(q - end) < 0.05  # TOLERANCE across the tangent, CONE over the last piece
 
 
 def test_curvature_factor_and_tip_are_recovered_from_noisy_readings():

@@ -17,7 +17,10 @@ reach C (the caller tries rising caps, so a correction first tries to stay withi
 bottleneck).
 The correction is accepted when the end meets the target within ``TOLERANCE`` (and the
 direction within the target cone) after at most ``ITERATIONS`` steps; the caller checks it for
-collisions and costs it.
+collisions and costs it. The same solve rejoins the plan instead of ending at the target: the
+chain is then the pieces up to a point of the plan ahead, whose position and tangent stand in
+for the target and the arrival direction, and ``beyond`` adds the rest of the plan to the
+pieces' loads (the caller's fallback when the correction to the target passes an obstacle).
 """
 
 from __future__ import annotations
@@ -100,15 +103,16 @@ def _linearised(p, R, x, ell, target, target_R, fixed):
 
 def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target: np.ndarray,
             target_R: np.ndarray | None, F_p: float, mu_f_c: float, reach: float, cone: float,
-            cap: float = math.inf) -> tuple[np.ndarray, float, float] | None:
+            cap: float = math.inf, beyond: float = 0.0) -> tuple[np.ndarray, float, float] | None:
     """The best corrected bend vectors within ``reach`` and ``cap``, the end's offset from the
     target across its tangent (the caller accepts it within ``TOLERANCE``) and that offset
     before the correction, or None when no iterate meets the arrival cone (module docstring);
     ``target_R``: the arrival frame, None when the direction is free; ``F_p``, ``mu_f_c`` (mN,
-    mN/mm) the load's weights."""
+    mN/mm) the load's weights; ``beyond`` (mm): plan that follows the chain's end (a chain that
+    rejoins the plan ahead of the tip), which the pieces' loads include."""
     if b.shape[0] == 0:
         return None
-    distal = np.cumsum(ell[::-1])[::-1] - ell
+    distal = np.cumsum(ell[::-1])[::-1] - ell + beyond
     n = F_p + mu_f_c * (distal + ell / 2.0)
     limit = np.minimum(reach, cap / (F_p + mu_f_c * (distal + ell)))
     w = np.repeat(1.0 / (ell * n * n), 2)

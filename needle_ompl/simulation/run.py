@@ -22,6 +22,7 @@ loop of one seed the same needle and sensor noise.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,9 +33,9 @@ from .. import force
 from ..path import NeedlePath
 from ..problem import NeedleProblem
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, merged_segments, same_angle
-from .correction import TOLERANCE, as_arcs, correct, pieces
+from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
 from .needle import TrueNeedle, Uncertainty
-from .replanner import GROW_LIMIT, TARGET_CONE, Prefix, Replanner
+from .replanner import CONE, GROW_LIMIT, TARGET_CONE, Prefix, Replanner
 from .sensing import WINDOW, SensorNoise, angle_between, fit_factor, fit_tip, model_sd, read_sensor, trace
 
 STEP = 0.5
@@ -51,13 +52,18 @@ trade accuracy for force (the README's risk-accuracy frontier, ``scripts/bench_r
 LOCAL_GROW_LIMIT = 100
 """Tree extensions of a locally correcting loop's fallback replan (counted, not timed: the same
 seed gives the same run on any machine, whatever its load; about 10 ms); when they find no
-connection, a second search of the replanner's full GROW_LIMIT follows."""
+connection, a second search of the replanner's full GROW_LIMIT follows (while FULL_SEARCH_LEFT
+mm or more of the plan remain)."""
 CAPS = (1.0, 1.5, 2.5, math.inf)
 """Local correction: bottleneck caps tried in turn, in units of the plan's own bottleneck; each
 piece may bend at most cap / n (n: its load), so corrections move to where n is small."""
 CORRECTION_CLEARANCE = 0.5
 """Share of the needle's clearance a local correction must keep from obstacles (it stays close
 to a plan that kept all of it; the tree replanner keeps all)."""
+FULL_SEARCH_LEFT = 10.0
+"""mm: with less of the plan left, a failed short fallback search is not followed by the full
+one (three sphere risk plans x 100 runs: 0 of 231 such full searches connected, and they took
+40 % of the loop's time; within 10 mm at kappa_max = 0.02/mm the tip moves sideways ~1 mm)."""
 STOP_AHEAD = 1e-3
 """mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
 
@@ -217,30 +223,69 @@ class _Insertion:
         self.pb, self.Rb = pe, Re
         return on_plan
 
-    def _local_correction(self, pe: np.ndarray, Re: np.ndarray) -> tuple[list[Arc], bool] | None:
+    def _local_correction(self, pe: np.ndarray, Re: np.ndarray,
+                          planned: tuple[np.ndarray, np.ndarray]) -> tuple[list[Arc], bool] | None:
         """The rest of the plan corrected locally from the estimate, free of obstacles, and
         whether it meets the target (within TOLERANCE); a correction that does not is returned
-        only if it at least halves the miss. None: nothing usable."""
-        reach = self.scene.needle.kappa_max * min(1.0, self.factor)
+        only if it at least halves the miss. Caps rise in turn (CAPS); at each, a correction
+        to the target that passes an obstacle gives way to one that rejoins the plan ahead
+        (:meth:`_rejoin`). ``planned``: the dead-reckoned frame the rest of the plan starts
+        from. None: nothing usable."""
         b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, Re, bevel_angle)
-        P = self.problem.params
         arrival = None if self.problem.free_target_direction else self.problem.target_rotation
-        best = None
+        partial = None
         for cap in CAPS:
-            found = correct(pe, Re, b, ell, self.scene.target, arrival, P.F_p_norot, P.mu_norot * P.f_c,
-                            reach, math.sin(TARGET_CONE), cap * self.plan_cost)
-            if found is not None and (best is None or found[1] < best[1]):
-                best = found
-            if best is not None and best[1] <= TOLERANCE:
-                break
-        if best is None or not (best[1] <= TOLERANCE or best[1] <= 0.5 * best[2]):
+            found = self._correct(pe, Re, b, ell, self.scene.target, arrival, TARGET_CONE, cap, 0.0)
+            if found is not None and found[1] <= TOLERANCE:
+                arcs = self._free(pe, Re, found[0], ell)
+                arcs = arcs if arcs is not None else self._rejoin(pe, Re, b, ell, planned, cap)
+                if arcs is not None:
+                    return arcs, True
+            elif found is not None and (partial is None or found[1] < partial[1]):
+                partial = found
+        if partial is None or partial[1] > 0.5 * partial[2]:
             return None
-        arcs, frames = as_arcs(pe, Re, best[0], ell)
+        arcs = self._free(pe, Re, partial[0], ell)
+        return None if arcs is None else (arcs, False)
+
+    def _correct(self, pe, Re, b, ell, target, arrival, cone: float, cap: float, beyond: float):
+        """:func:`.correction.correct` with this run's reach, loads and cap (x the plan's bottleneck)."""
+        P = self.problem.params
+        reach = self.scene.needle.kappa_max * min(1.0, self.factor)
+        return correct(pe, Re, b, ell, target, arrival, P.F_p_norot, P.mu_norot * P.f_c, reach,
+                       math.sin(cone), cap * self.plan_cost, beyond)
+
+    def _free(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray) -> list[Arc] | None:
+        """The pieces as arcs if they keep CORRECTION_CLEARANCE of the clearance from obstacles."""
+        arcs, frames = as_arcs(pe, Re, b, ell)
         radius = self.scene.needle.diameter / 2.0 + CORRECTION_CLEARANCE * self.scene.needle.clearance
-        if not all(self.replanner.arc_ok(q, Q, a.kappa, math.atan2(*reversed(bv)), a.length, radius)
-                   for a, (q, Q), bv in zip(arcs, frames, best[0], strict=True)):
-            return None
-        return arcs, best[1] <= TOLERANCE
+        if all(self.replanner.arc_ok(q, Q, a.kappa, math.atan2(by, bx), a.length, radius)
+               for a, (q, Q), (bx, by) in zip(arcs, frames, b, strict=True)):
+            return arcs
+        return None
+
+    def _rejoin(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray,
+                planned: tuple[np.ndarray, np.ndarray], cap: float) -> list[Arc] | None:
+        """Pieces from the estimate that rejoin the plan (position across its tangent within
+        TOLERANCE, tangent within the replanner's CONE) at the end of a piece, the farthest
+        first (the most length to spread the bend over), then the rest of the plan as planned
+        (its first piece shortened by how far along the plan the chain ends); None when no
+        rejoin is free of obstacles within the cap."""
+        p0, R0 = planned
+        b0, _ = pieces(self.arcs, self.left, self.phi_cmd, self.started, R0, bevel_angle)
+        plan_arcs, starts = as_arcs(p0, R0, b0, ell)
+        for k in range(len(ell) - 1, 0, -1):
+            q, Q = starts[k]
+            found = self._correct(pe, Re, b[:k], ell[:k], q, Q, CONE, cap, float(ell[k:].sum()))
+            if found is None or found[1] > TOLERANCE:
+                continue
+            arcs = self._free(pe, Re, found[0], ell[:k])
+            if arcs is not None:
+                end, _, _ = chain_end(pe, Re, found[0], ell[:k])
+                ahead = float((end - q) @ Q[:, 2])  # along the plan: the rest starts that much on
+                rest = plan_arcs[k:]
+                return arcs + [dataclasses.replace(rest[0], length=rest[0].length - ahead)] + rest[1:]
+        return None
 
     def _adopt(self, arcs: list[Arc], t0: float, outcome: str) -> None:
         self.arcs, self.started, self.left = arcs, False, arcs[0].length
@@ -250,17 +295,20 @@ class _Insertion:
         """Estimate factor and tip; keep the plan if the tip is on it, else correct it locally
         (``Loop.local``) or replan from the estimate."""
         t0 = time.perf_counter()
+        planned = (self.pb, self.Rb)
         if self._update_estimate():
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
         pe, Re = self.pb, self.Rb
-        local = self._local_correction(pe, Re) if self.loop.local else None
+        local = self._local_correction(pe, Re, planned) if self.loop.local else None
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
             return
         if self.loop.local:  # bounded by extensions alone (reproducible), a short search first
+            full = self._remaining() >= FULL_SEARCH_LEFT
             found = None
-            for limit in (LOCAL_GROW_LIMIT, GROW_LIMIT):
+            limits = (LOCAL_GROW_LIMIT, GROW_LIMIT) if full else (LOCAL_GROW_LIMIT,)
+            for limit in limits:
                 found = found or self.replanner.replan(pe, Re, self.prefix, self.factor, math.inf, limit)
         else:
             budget = self.loop.replan_time - (time.perf_counter() - t0)
