@@ -1,4 +1,5 @@
-"""Where a plan may start: an insertion point, or a patch of the body surface.
+"""Where a plan may start: an insertion point, or a patch of the body surface (or anywhere on
+the skin: :mod:`needle_ompl.skin`, the same interface).
 
 - **Point** (``radius`` 0): the base must lie within ``tolerance`` of ``center``; with a
   ``direction`` and ``max_angle`` the needle's direction there must lie within that cone.
@@ -81,6 +82,19 @@ class InsertionRegion:
             return True
         return float(np.dot(z, self.direction)) >= math.cos(self.max_angle)
 
+    def admits(self, p: np.ndarray, z: np.ndarray) -> bool:  # noqa: ARG002 - one cone for every point
+        """The needle direction z at base point p lies within the cone."""
+        return self.admits_direction(z)
+
+    def entry(self, p: np.ndarray, z: np.ndarray) -> dict:
+        """What a plan records of its entry: the point, the cone's axis (the inward normal of a
+        patch; None without one) and the angle to it (rad)."""
+        if self.direction is None:
+            return {"point": np.asarray(p, float).tolist(), "normal": None, "angle": None}
+        c = max(-1.0, min(1.0, float(np.dot(z, self.direction))))
+        return {"point": np.asarray(p, float).tolist(), "normal": self.direction.tolist(),
+                "angle": math.acos(c)}
+
     def inside(self, p: np.ndarray) -> bool:
         """p lies on the body side of the patch plane (always for a point)."""
         return not self.is_patch or float(np.dot(np.asarray(p) - self.center, self.direction)) >= -1e-9
@@ -93,6 +107,12 @@ class InsertionRegion:
         count = max(1, math.ceil(abs(length) / spacing))
         pts, _ = arc_points(p, R, kappa, phi, np.linspace(0.0, length, count + 1))
         return bool(np.all((pts - self.center) @ self.direction >= -1e-6))
+
+
+def region_of(scene):
+    """A scene's insertion region: its skin (:class:`needle_ompl.skin.SkinRegion`), else its
+    point or patch."""
+    return scene.skin if scene.skin is not None else InsertionRegion.of(scene)
 
 
 def _plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,7 +3,9 @@
 Plan file (``format: needle-ompl/plan``, version 1) = a path file (so ``needle-ompl force``
 reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart), ``max_force``
 (bottleneck cost, mN/mm), ``insertion_force`` (mN), ``shear_depth`` (mm or null), ``length``
-(mm), ``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
+(mm), ``entry`` (where the needle enters: ``point``, ``normal`` the inward skin normal or the
+patch's / cone's axis, null without one, ``angle`` between the needle and it, rad),
+``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
 per improved solution: ``time``, ``max_force``, ``length``, ``c_max``), ``needle``,
 ``force_model``, ``scene`` and ``stats``; optionally ``tree`` (RG-RRT's search tree as
 [[x0, y0, z0], [x1, y1, z1]] node-to-parent chords, mm).
@@ -23,6 +25,7 @@ from ompl import base as ob
 from ompl import util as ou
 
 from . import force, plugins
+from .insertion import region_of
 from .path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
 from .problem import NeedleProblem
 from .scene import Scene
@@ -142,10 +145,11 @@ def plan_to_dict(result: PlanResult) -> dict[str, Any]:
             "shear_depth": None if model.f_shear is None
             else force.shear_depth(p.curvature, p.length, model, model.f_shear, p.tissue),
             "length": p.total_length,
+            "entry": region_of(s).entry(p.start_position, p.start_rotation[:, 2]),
         })
     else:
         out.update({"segments": [], "points": [], "max_force": None, "insertion_force": None,
-                    "shear_depth": None, "length": None})
+                    "shear_depth": None, "length": None, "entry": None})
     out.update({
         "solved": result.solved,
         "objective": result.objective,

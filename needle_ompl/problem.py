@@ -26,7 +26,7 @@ from ompl import control as oc
 from . import force
 from .collision import SAFETY_MARGIN, CollisionWorld, world_for
 from .geometry import arc_apply, arc_to_point, frame_from_direction
-from .insertion import InsertionRegion
+from .insertion import region_of
 from .path import NeedlePath
 from .scene import Scene
 from .space import (
@@ -86,7 +86,7 @@ class NeedleProblem:
         self.params = scene.force_model
         self.world: CollisionWorld = world_for(scene.obstacles)
         self.tissue = field_for(scene)
-        self.region = InsertionRegion.of(scene)
+        self.region = region_of(scene)
         self.radius = scene.needle.tube_radius
         self.threshold = Threshold()
         self.free_target_direction = scene.target_direction is None
@@ -159,10 +159,9 @@ class NeedleProblem:
 
     def entry_ok(self, p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float) -> bool:
         """The final backward arc enters at an admissible angle, inside the body, collision-free."""
-        if self.region.direction is not None:
-            _, R0 = arc_apply(p, R, kappa, phi, -length)
-            if not self.region.admits_direction(R0[:, 2]):
-                return False
+        p0, R0 = arc_apply(p, R, kappa, phi, -length)
+        if not self.region.admits(p0, R0[:, 2]):
+            return False
         return (self.region.arc_inside(p, R, kappa, phi, -length)
                 and self.world.arc_free(p, R, kappa, phi, -length, self.radius))
 
@@ -270,6 +269,6 @@ class InsertionGoal(ob.GoalRegion):
         p, R, t = read_state(state)
         region = self._problem.region
         d = region.distance(p)
-        if d <= region.tolerance and region.admits_direction(R[:, 2]):
+        if d <= region.tolerance and region.admits(p, R[:, 2]):
             return d
         return 0.0 if self._problem.connection(p, R, t) is not None else max(d, 2 * region.tolerance)

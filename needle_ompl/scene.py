@@ -36,11 +36,13 @@ import yaml
 
 from . import params as params_mod
 from .anatomy.crop import Reach
+from .anatomy.grid import grid_bounds
 from .anatomy.tissue import check_tissue  # importing it also registers ``type: segmentation``
 from .collision import SAFETY_MARGIN
 from .errors import InputError
 from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
+from .skin import SkinRegion, build_region, open_body, parse_spec
 from .validate import mapping, no_unknown_keys, number, read_text, require, vector
 
 SCENE_FORMAT = "needle-ompl/scene"
@@ -83,10 +85,15 @@ class Scene:
     source: str = "scene"
     extra: dict[str, Any] = field(default_factory=dict)
     insertion_radius: float = 0.0
+    skin: SkinRegion | None = None
+    """Entry anywhere on the admissible skin (:mod:`needle_ompl.skin`); ``insertion`` is then
+    its reference point."""
 
     def to_dict(self) -> dict[str, Any]:
         """The scene-file form (round-trips through :func:`from_dict`)."""
         ins: dict[str, Any] = {"position": self.insertion.tolist(), "tolerance": self.insertion_tolerance}
+        if self.skin is not None:
+            ins.update(self.skin.spec.to_dict())
         if self.insertion_direction is not None:
             ins["direction"] = self.insertion_direction.tolist()
             ins["max_angle"] = self.insertion_max_angle
@@ -117,6 +124,13 @@ def default_bounds(insertion: np.ndarray, target: np.ndarray) -> tuple[np.ndarra
     return np.minimum(insertion, target) - margin, np.maximum(insertion, target) + margin
 
 
+def skin_bounds(shape: tuple[int, ...], affine: np.ndarray, target: np.ndarray, max_length: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The body image's box cut to the box of the ball of radius max_length around the target."""
+    low, high = grid_bounds(affine, shape)
+    return np.maximum(low, target - max_length), np.minimum(high, target + max_length)
+
+
 def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> Scene:
     """Parse and check a scene object; every problem names ``source`` and the field."""
     obj = mapping(source, "", obj)
@@ -128,8 +142,15 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         raise InputError(source, "version", f"unsupported version {obj.get('version')!r}")
     needle = _needle(source, obj.get("needle", {}))
     ins = mapping(source, "insertion", require(source, obj, "insertion"))
+    skin_spec = None
+    if ins.get("region") is not None:
+        if ins["region"] != "skin":
+            raise InputError(source, "insertion.region", f"must be 'skin', got {ins['region']!r}")
+        skin_spec = parse_spec(source, ins, base_dir)
+        ins = {k: v for k, v in ins.items() if k in ("position", "tolerance")}
     no_unknown_keys(source, ins, {"position", "tolerance", "direction", "max_angle", "radius"}, "insertion.")
-    insertion = vector(source, "insertion.position", require(source, ins, "position", "insertion."))
+    insertion = (None if skin_spec is not None and "position" not in ins
+                 else vector(source, "insertion.position", require(source, ins, "position", "insertion.")))
     tol = number(source, "insertion.tolerance", ins.get("tolerance", 0.5), minimum=0.0)
     ins_dir, ins_angle = None, None
     if "direction" in ins or "max_angle" in ins:
@@ -159,6 +180,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     obstacles = tuple(parse_obstacle(source, f"obstacles[{i}]", o, base_dir)
                       for i, o in enumerate(raw_obs))
     model = _force_model(source, obj.get("force_model", params_mod.DEFAULT_PRESET), needle, base_dir)
+    body = None if skin_spec is None else open_body(skin_spec, source)
     if "bounds" in obj:
         b = mapping(source, "bounds", obj["bounds"])
         no_unknown_keys(source, b, {"low", "high"}, "bounds.")
@@ -166,16 +188,32 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         high = vector(source, "bounds.high", require(source, b, "high", "bounds."))
         if np.any(high <= low):
             raise InputError(source, "bounds", "high must exceed low on every axis")
+    elif body is not None:
+        low, high = skin_bounds(body[0].shape, body[1], target, needle.max_length)
     else:
         low, high = default_bounds(insertion, target)
-    reach = Reach(target, insertion, max(patch, tol), needle.max_length, low, high,
-                  needle.tube_radius + SAFETY_MARGIN + REACH_SLACK)
+    if body is None:
+        reach = Reach(target, insertion, max(patch, tol), needle.max_length, low, high,
+                      needle.tube_radius + SAFETY_MARGIN + REACH_SLACK)
+    else:  # the base may be anywhere within max_length of the target
+        reach = Reach(target, target, needle.max_length, needle.max_length, low, high,
+                      needle.tube_radius + SAFETY_MARGIN + REACH_SLACK)
     for ob in obstacles:
         ob.bind_reach(reach)
+    skin = None
+    if body is not None:
+        def keep_clear(points: np.ndarray) -> np.ndarray:
+            ok = np.all((points >= low) & (points <= high), axis=1)
+            for ob in obstacles:
+                ok &= ob.clearance(points) > needle.tube_radius
+            return ok
+
+        skin = build_region(skin_spec, *body, source, target, needle.max_length, tol, keep_clear, insertion)
+        insertion = skin.center
     extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
     scene = Scene(needle, insertion, target, direction, obstacles, model,
                   low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source,
-                  extra, patch)
+                  extra, patch, skin)
     check_feasible(scene)
     return scene
 
@@ -221,7 +259,10 @@ def check_feasible(scene: Scene) -> None:
     """Reject scenes no plan can satisfy (points in obstacles or outside bounds, too far)."""
     src = scene.source
     r = scene.needle.tube_radius
-    for name, point in (("target.position", scene.target), ("insertion.position", scene.insertion)):
+    points = [("target.position", scene.target)]
+    if scene.skin is None:  # a skin region keeps its admissible points clear itself
+        points.append(("insertion.position", scene.insertion))
+    for name, point in points:
         if np.any(point < scene.bounds_low) or np.any(point > scene.bounds_high):
             raise InputError(src, name, "lies outside the workspace bounds")
         for i, ob in enumerate(scene.obstacles):
@@ -232,6 +273,8 @@ def check_feasible(scene: Scene) -> None:
     if scene.insertion_radius > 0 and float(np.dot(scene.target - scene.insertion,
                                                    scene.insertion_direction)) <= 0:
         raise InputError(src, "target.position", "lies outside the body (behind the insertion patch)")
+    if scene.skin is not None:
+        return
     dist = float(np.linalg.norm(scene.target - scene.insertion)) - scene.insertion_radius
     if dist > scene.needle.max_length:
         raise InputError(src, "needle.max_length", f"target is {dist:.1f} mm from the insertion site, "

@@ -107,9 +107,7 @@ def test_structures_by_name_land_where_the_spheres_are(inputs, kind, tmp_path):
     assert obj["obstacles"][0]["labels"] == ["artery", "vein"]
     # the deepest point of the nodule is its centre, to a voxel
     assert np.linalg.norm(np.array(obj["target"]["position"]) - CENTRES["nodule"]) <= VOXEL
-    d = np.array(obj["target"]["direction"])
-    want = CENTRES["nodule"] - INSERTION
-    assert np.allclose(d / np.linalg.norm(d), want / np.linalg.norm(want), atol=0.05)
+    assert "direction" not in obj["target"]  # the arrival direction is free unless given
     scene = scene_mod.load(out)
     ob = scene.obstacles[0]
     rng = np.random.default_rng(3)

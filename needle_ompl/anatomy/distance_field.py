@@ -82,6 +82,23 @@ class DistanceFieldWorld(CollisionWorld):
         points = np.ascontiguousarray(np.asarray(points, float).reshape(-1, 3))
         return _clearance_batch(points, self.sdf, self.inv_linear, self.inv_offset, self.linear)
 
+    def gradient(self, points: np.ndarray, h: float = 0.25) -> np.ndarray:
+        """Central-difference gradient (m, 3) of the interpolated field at world points, step h mm."""
+        points = np.asarray(points, float).reshape(-1, 3)
+        out = np.empty_like(points)
+        for a in range(3):
+            e = np.zeros(3)
+            e[a] = h
+            out[:, a] = (self.clearance(points + e) - self.clearance(points - e)) / (2.0 * h)
+        return out
+
+    def ray_exit(self, p: np.ndarray, d: np.ndarray, limit: float) -> float:
+        """The distance t <= ``limit`` along the unit ray p + t d at which the field first
+        falls to 0 from a positive value at p (within 1e-4 mm), or -1 if it does not: marched
+        in steps of max(value / lipschitz, 0.05 mm), then bisected."""
+        return _ray_exit(np.asarray(p, float), np.asarray(d, float), float(limit), self.lipschitz,
+                         self.sdf, self.inv_linear, self.inv_offset, self.linear)
+
     def arc_free(self, p, R, kappa, phi, length, radius, spacing=CHECK_SPACING) -> bool:
         return _arc_free(np.asarray(p, float), np.asarray(R, float), float(kappa), float(phi),
                          float(length), float(radius) + SAFETY_MARGIN, float(spacing), self.lipschitz,
@@ -160,6 +177,33 @@ def _clearance_batch(points, sdf, inv_linear, inv_offset, linear):
     for m in range(points.shape[0]):
         out[m] = _value(sdf, inv_linear, inv_offset, linear, points[m, 0], points[m, 1], points[m, 2])
     return out
+
+
+@numba.njit(cache=True)
+def _ray_exit(p, d, limit, lipschitz, sdf, inv_linear, inv_offset, linear):
+    """:meth:`DistanceFieldWorld.ray_exit`."""
+    t = 0.0
+    v = _value(sdf, inv_linear, inv_offset, linear, p[0], p[1], p[2])
+    if not v > 0.0:
+        return -1.0
+    while True:
+        step = max(v / lipschitz, 0.05)
+        t_next = min(limit, t + step)
+        v = _value(sdf, inv_linear, inv_offset, linear, p[0] + t_next * d[0], p[1] + t_next * d[1],
+                   p[2] + t_next * d[2])
+        if v <= 0.0:
+            lo, hi = t, t_next
+            while hi - lo > 1e-4:
+                mid = 0.5 * (lo + hi)
+                if _value(sdf, inv_linear, inv_offset, linear, p[0] + mid * d[0], p[1] + mid * d[1],
+                          p[2] + mid * d[2]) > 0.0:
+                    lo = mid
+                else:
+                    hi = mid
+            return hi
+        if t_next >= limit:
+            return -1.0
+        t = t_next
 
 
 @numba.njit(cache=True)

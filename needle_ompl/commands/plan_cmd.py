@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epsilon", type=float, default=1e-4, help="threshold factor: c_max = C/(1+eps)")
     parser.add_argument("--out", metavar="PLAN.json", help="write the plan here")
     parser.add_argument("--view", action="store_true", help="open the viewer on the result")
+    parser.add_argument("--alternatives", type=int, default=1, metavar="K",
+                        help="skin-entry scenes: the K best plans whose entry points lie at least "
+                        "--alternatives-spacing apart, each planned for --time s, written to OUT, "
+                        "OUT.2.json, ... best first")
+    parser.add_argument("--alternatives-spacing", type=float, default=None, metavar="MM",
+                        help="least distance between the alternatives' entry points (default 20 mm)")
     parser.add_argument("--tree", action="store_true",
                         help="store RG-RRT's search tree in the plan (drawn by the viewer)")
     from .risk_cmd import add_noise_arguments
@@ -52,8 +58,18 @@ def run(args: argparse.Namespace) -> int:
     spec = spec_from_args(args, args.risk_runs if args.risk_runs is not None else 1)
     if args.risk_runs is None:
         spec = None
+    if args.alternatives < 1:
+        raise InputError("--alternatives", "", f"must be >= 1, got {args.alternatives}")
+    from ..alternatives import DEFAULT_SPACING
+
+    spacing = DEFAULT_SPACING if args.alternatives_spacing is None else args.alternatives_spacing
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise InputError("--alternatives-spacing", "", f"must be a positive number of mm, got {spacing}")
     t_load = time.perf_counter()
     scene = scene_mod.load(args.scene)
+    if args.alternatives > 1 and scene.skin is None:
+        raise InputError("--alternatives", "", f"needs a scene that enters through the skin; {args.scene} "
+                         "has a fixed insertion site (scene from-segmentation --entry skin)")
     load_time = time.perf_counter() - t_load
     out = Path(args.out) if args.out else None
     if out is not None and not out.parent.exists():
@@ -65,42 +81,67 @@ def run(args: argparse.Namespace) -> int:
             print(f"\r  {entry.time:7.2f} s  best max force {entry.max_force:10.4g} mN/mm  "
                   f"length {entry.length:8.3f} mm", end="", file=sys.stderr, flush=True)
 
-    if args.cost == "risk":
-        from ..simulation.needle import Uncertainty
-        from ..simulation.risk_plan import plan_for_risk
+    def plan_once(current) -> planning.PlanResult:
+        if args.cost == "risk":
+            from ..simulation.needle import Uncertainty
+            from ..simulation.risk_plan import plan_for_risk
 
-        noise = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
-        result = plan_for_risk(scene, args.planner, args.time, args.seed, args.epsilon, noise, args.alpha,
-                               on_solution=show, keep_tree=args.tree)
+            noise = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
+            return plan_for_risk(current, args.planner, args.time, args.seed, args.epsilon, noise, args.alpha,
+                                 on_solution=show, keep_tree=args.tree)
+        return planning.plan(current, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
+                             keep_tree=args.tree)
+
+    if args.alternatives > 1:
+        from ..alternatives import alternatives
+
+        results = alternatives(scene, args.alternatives, spacing, plan_once) or [plan_once(scene)]
     else:
-        result = planning.plan(scene, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
-                               keep_tree=args.tree)
-    if live and result.trace:
+        results = [plan_once(scene)]
+    if live and any(r.trace for r in results):
         print(file=sys.stderr)
-    result.stats["load_time"] = load_time
-    plan = planning.plan_to_dict(result)
-    if spec is not None and result.solved:
-        from ..simulation.risk import assess
-        from .risk_cmd import describe, workers_of
+    plans = []
+    for rank, result in enumerate(results, 1):
+        result.stats["load_time"] = load_time
+        plan = planning.plan_to_dict(result)
+        if spec is not None and result.solved:
+            from ..simulation.risk import assess
+            from .risk_cmd import describe, workers_of
 
-        plan["risk"] = assess(args.scene, plan, spec, None, workers_of(args, spec.runs))
-        print(f"risk: {describe(plan['risk'])}")
+            plan["risk"] = assess(args.scene, plan, spec, None, workers_of(args, spec.runs))
+            print(f"risk: {describe(plan['risk'])}")
+        plans.append(plan)
+        _report(scene, result, plan, args, load_time, rank if len(results) > 1 else None)
     if out is not None:
-        write_json_atomic(out, plan)
+        from ..alternatives import numbered
+
+        for rank, plan in enumerate(plans, 1):
+            write_json_atomic(numbered(out, rank), plan)
+    solved = [p for p in plans if p["solved"]]
+    if solved and args.view:
+        from ..viz.live import view_plans
+
+        view_plans(solved, scene)
+    return 0 if solved else 3
+
+
+def _report(scene, result, plan, args: argparse.Namespace, load_time: float, rank: int | None) -> None:
+    """The summary line of one plan (``rank`` among alternatives)."""
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
     extra += f", scene {load_time:.2f} s, setup {result.stats['setup_time']:.2f} s"
+    head = scene.name if rank is None else f"{scene.name} (alternative {rank})"
     if result.solved:
-        print(f"solved {scene.name}: max force {plan['max_force']:.4g} mN/mm, "
-              f"length {plan['length']:.2f} mm, "
+        entry = plan.get("entry") or {}
+        where = ""
+        if scene.skin is not None and entry.get("point") is not None:
+            x, y, z = entry["point"]
+            where = f", entry ({x:.1f}, {y:.1f}, {z:.1f}) at {entry['angle']:.3f} rad to the normal"
+        print(f"solved {head}: max force {plan['max_force']:.4g} mN/mm, "
+              f"length {plan['length']:.2f} mm{where}, "
               f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"
               f"{extra} ({args.planner}, {args.cost}, seed {args.seed}, {args.time:g} s)"
               + (", interrupted" if result.interrupted else ""))
     else:
-        print(f"no plan for {scene.name} within {args.time:g} s ({args.planner}, {args.cost}, "
+        print(f"no plan for {head} within {args.time:g} s ({args.planner}, {args.cost}, "
               f"seed {args.seed}{extra})")
-    if result.solved and args.view:
-        from ..viz.live import view_plans
-
-        view_plans([plan], scene)
-    return 0 if result.solved else 3

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,9 @@ import numpy as np
 from .. import scene as scene_mod
 from ..errors import InputError
 from .sphere_options import add_protocol_arguments, protocol_from_args
+
+RIB = re.compile(r"(^|[^a-z])ribs?([^a-z]|$)")
+"""A structure name that names a rib (excluded from skin entry by default)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,7 +38,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fs.add_argument("--label-names", metavar="FILE",
                     help="names of a label map's labels: JSON {\"1\": \"artery\"}, a Slicer colour table "
                     "or an ITK-SNAP label description")
-    fs.add_argument("--insertion", required=True, metavar="X,Y,Z")
+    fs.add_argument("--insertion", metavar="X,Y,Z",
+                    help="the insertion site (with --entry skin: the mark --entry-within is measured from)")
+    fs.add_argument("--entry", choices=("point", "skin"), default="point",
+                    help="point (default): enter at --insertion; skin: anywhere on the body surface")
+    fs.add_argument("--entry-structure", metavar="NAME",
+                    help="--entry skin: the body is this structure (default: a structure named body, "
+                    "else the union of all structures)")
+    fs.add_argument("--ct", metavar="CT.nrrd|CT.nii.gz",
+                    help="--entry skin: the body from this CT (HU threshold, largest component, holes "
+                    "filled)")
+    fs.add_argument("--body-threshold", type=float, metavar="HU",
+                    help="--ct: body voxels are above this (default -300 HU)")
+    fs.add_argument("--entry-max-angle", type=float, default=0.35, metavar="RAD",
+                    help="--entry skin: largest angle between the needle and the inward skin normal "
+                    "(default 0.35)")
+    fs.add_argument("--entry-exclude", metavar="NAMES",
+                    help="--entry skin: structures the needle must not cross under the skin, added to the "
+                    "obstacles (default: every structure named rib or ribs, e.g. rib_left_1)")
+    fs.add_argument("--entry-within", type=float, metavar="MM",
+                    help="--entry skin: enter within MM of --insertion")
     fs.add_argument("--insertion-normal", metavar="DX,DY,DZ",
                     help="inward body-surface normal at the insertion site (with --max-angle)")
     fs.add_argument("--max-angle", type=float, metavar="RAD", help="largest angle to the normal")
@@ -45,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     where.add_argument("--target-structure", metavar="NAME",
                        help="the target is the point deepest inside this structure")
     fs.add_argument("--target-direction", metavar="DX,DY,DZ",
-                    help="needle direction on arrival (default: from the insertion site toward the target)")
+                    help="needle direction on arrival (default: free, any direction)")
     fs.add_argument("--needle-from", metavar="SCENE.yaml", help="take needle and force model from this scene")
     fs.add_argument("--max-length", type=float, metavar="MM", help="longest insertion (default: needle's)")
     fs.add_argument("--representation", default="distance_field", choices=("distance_field", "mesh"))
@@ -134,16 +157,17 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
     seg = open_segmentation(image, names, FieldCache(out.parent))
     obstacles = _names("--obstacle-labels", args.obstacle_labels)
     seg.find(obstacles, "--obstacle-labels", "")
-    insertion = np.array(_numbers("--insertion", args.insertion, 3))
+    skin = args.entry == "skin"
+    if args.insertion is None and not skin:
+        raise InputError("--insertion", "", "is required (or use --entry skin)")
+    insertion = None if args.insertion is None else np.array(_numbers("--insertion", args.insertion, 3))
     if args.target_structure is not None:
         (structure,) = seg.find([args.target_structure], "--target-structure", "")
         target, _ = deepest_point(seg, structure, "--target-structure")
     else:
         target = np.array(_numbers("--target", args.target, 3))
-    if args.target_direction is not None:
-        direction = _numbers("--target-direction", args.target_direction, 3)
-    else:
-        direction = (target - insertion).tolist()
+    direction = None if args.target_direction is None else _numbers("--target-direction",
+                                                                     args.target_direction, 3)
     low, high = seg.bounds()
     entry: dict[str, Any] = {"type": "segmentation",
                              "image": os.path.relpath(image.resolve(), out.parent.resolve()),
@@ -153,13 +177,17 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
     entry["representation"] = args.representation
     obj: dict[str, Any] = {
         "format": scene_mod.SCENE_FORMAT, "version": 1, "name": out.stem,
-        "insertion": {"position": insertion.tolist(), "tolerance": 0.5},
-        "target": {"position": target.tolist(), "direction": direction},
+        "target": {"position": target.tolist(), **({} if direction is None else {"direction": direction})},
         "obstacles": [entry],
-        "bounds": {"low": [min(v) - 5.0 for v in zip(low, insertion, target, strict=True)],
-                   "high": [max(v) + 5.0 for v in zip(high, insertion, target, strict=True)]},
     }
-    if args.insertion_normal is not None or args.max_angle is not None or args.patch_radius:
+    if skin:
+        obj["insertion"] = _skin_insertion(args, seg, image, insertion, out)
+        entry["labels"] = obstacles + [n for n in _excluded(args, seg) if n not in obstacles]
+    else:
+        obj["insertion"] = {"position": insertion.tolist(), "tolerance": 0.5}
+        obj["bounds"] = {"low": [min(v) - 5.0 for v in zip(low, insertion, target, strict=True)],
+                         "high": [max(v) + 5.0 for v in zip(high, insertion, target, strict=True)]}
+    if not skin and (args.insertion_normal is not None or args.max_angle is not None or args.patch_radius):
         if args.insertion_normal is None or args.max_angle is None:
             raise InputError("--insertion-normal", "", "--insertion-normal and --max-angle go together "
                              "(and --patch-radius needs both)")
@@ -178,6 +206,51 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
             raise InputError("--max-length", "", f"must be > 0, got {args.max_length}")
         obj["needle"] = {**obj.get("needle", {}), "max_length": args.max_length}
     return scene_mod.from_dict(obj, str(out), out.parent)
+
+
+def _skin_insertion(args: argparse.Namespace, seg, image: Path, mark: np.ndarray | None, out: Path
+                    ) -> dict[str, Any]:
+    """The scene's ``insertion`` for ``--entry skin`` (:mod:`needle_ompl.skin`)."""
+    if args.insertion_normal is not None or args.patch_radius:
+        raise InputError("--entry", "", "skin entry takes the normal from the skin: no --insertion-normal "
+                         "or --patch-radius")
+    if not 0.0 < args.entry_max_angle < np.pi / 2:
+        raise InputError("--entry-max-angle", "", f"must lie in (0, pi/2), got {args.entry_max_angle}")
+    if args.ct is not None:
+        ct = Path(args.ct)
+        if not ct.exists():
+            raise InputError("--ct", "", f"no such file {ct}")
+        body: dict[str, Any] = {"ct": os.path.relpath(ct.resolve(), out.parent.resolve())}
+        if args.body_threshold is not None:
+            body["threshold"] = args.body_threshold
+    else:
+        body = {"image": os.path.relpath(image.resolve(), out.parent.resolve())}
+        name = args.entry_structure
+        if name is None and any(s.name.lower() == "body" for s in seg.structures):
+            name = "body"
+        if name is None:
+            body["structures"] = "all"
+        else:
+            (structure,) = seg.find([name], "--entry-structure", "")
+            body["structure"] = structure.name
+    ins: dict[str, Any] = {"region": "skin", "tolerance": 0.5, "max_angle": args.entry_max_angle,
+                           "body": body}
+    if args.entry_within is not None:
+        if mark is None:
+            raise InputError("--entry-within", "", "needs the mark as --insertion X,Y,Z")
+        if not args.entry_within > 0:
+            raise InputError("--entry-within", "", f"must be > 0, got {args.entry_within}")
+        ins["within"] = {"point": mark.tolist(), "radius": args.entry_within}
+    return ins
+
+
+def _excluded(args: argparse.Namespace, seg) -> list[str | int]:
+    """``--entry-exclude`` structures, by default every structure named rib or ribs as a word
+    (``ribs``, ``rib_left_1``, ``Rib 3``)."""
+    if args.entry_exclude is not None:
+        names = _names("--entry-exclude", args.entry_exclude)
+        return [s.name for s in seg.find(names, "--entry-exclude", "")]
+    return [s.name for s in seg.structures if RIB.search(s.name.lower())]
 
 
 def _lung_phantom(args: argparse.Namespace) -> int:
