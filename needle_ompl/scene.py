@@ -18,6 +18,11 @@ site inside or closer than diameter/2 + clearance to an obstacle, a zero target 
 kappa_max <= 0, points outside the bounds, or a target farther than max_length all raise
 :class:`~needle_ompl.errors.InputError` naming the field.
 
+A ``position`` of the insertion site or the target may also be a string naming a point in a
+3D Slicer markups file, resolved relative to the scene file's folder: ``"nodule.mrk.json#tumour"``
+(``FILE``, ``FILE#LABEL`` or ``FILE#INDEX``; LPS files are converted to RAS, see
+:mod:`needle_ompl.anatomy.markups_points`). Saving a scene writes the resolved numbers.
+
 An insertion ``radius`` > 0 makes the insertion site a patch of the body surface: the disc of
 that radius around ``position`` normal to ``direction`` (pointing into the body), entered at an
 angle of at most ``max_angle`` to it (see :mod:`needle_ompl.insertion`).
@@ -35,6 +40,7 @@ import numpy as np
 import yaml
 
 from . import params as params_mod
+from .anatomy import markups_points
 from .anatomy.crop import Reach
 from .anatomy.tissue import check_tissue  # importing it also registers ``type: segmentation``
 from .collision import SAFETY_MARGIN
@@ -129,7 +135,8 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     needle = _needle(source, obj.get("needle", {}))
     ins = mapping(source, "insertion", require(source, obj, "insertion"))
     no_unknown_keys(source, ins, {"position", "tolerance", "direction", "max_angle", "radius"}, "insertion.")
-    insertion = vector(source, "insertion.position", require(source, ins, "position", "insertion."))
+    insertion = _position(source, "insertion.position", require(source, ins, "position", "insertion."),
+                          base_dir)
     tol = number(source, "insertion.tolerance", ins.get("tolerance", 0.5), minimum=0.0)
     ins_dir, ins_angle = None, None
     if "direction" in ins or "max_angle" in ins:
@@ -146,7 +153,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         raise InputError(source, "insertion.max_angle", "must be below pi/2 for a patch")
     tgt = mapping(source, "target", require(source, obj, "target"))
     no_unknown_keys(source, tgt, {"position", "direction"}, "target.")
-    target = vector(source, "target.position", require(source, tgt, "position", "target."))
+    target = _position(source, "target.position", require(source, tgt, "position", "target."), base_dir)
     direction = None
     if tgt.get("direction") is not None:
         direction = vector(source, "target.direction", tgt["direction"], nonzero=True)
@@ -178,6 +185,16 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
                   extra, patch)
     check_feasible(scene)
     return scene
+
+
+def _position(source: str, field: str, raw: Any, base_dir: Path | None) -> np.ndarray:
+    """[x, y, z], or a markups reference (a string) resolved relative to ``base_dir``."""
+    if isinstance(raw, str):
+        try:
+            return markups_points.resolve(raw, base_dir)
+        except InputError as exc:
+            raise InputError(source, field, str(exc)) from None
+    return vector(source, field, raw)
 
 
 def _needle(source: str, raw: Any) -> Needle:
@@ -254,7 +271,8 @@ def load(path: str | Path) -> Scene:
 
 
 def save(path: str | Path, scene: Scene) -> None:
-    """Write a scene as YAML (atomically)."""
+    """Write a scene as YAML (atomically); positions read from markups files are written as the
+    resolved RAS numbers, so the saved scene no longer depends on those files."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(yaml.safe_dump(scene.to_dict(), sort_keys=False))

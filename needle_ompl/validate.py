@@ -1,4 +1,5 @@
-"""Small validators that turn untrusted values into checked floats and arrays.
+"""Small validators that turn untrusted values into checked floats and arrays, and output
+folders that are checked up front and created (with their parents) when written into.
 
 Every failure raises :class:`~needle_ompl.errors.InputError` naming the source and field.
 """
@@ -6,7 +7,8 @@ Every failure raises :class:`~needle_ompl.errors.InputError` naming the source a
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -79,3 +81,36 @@ def read_text(path: Path) -> str:
         raise InputError(str(path), "", "no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(str(path), "", f"cannot read: {exc}") from None
+
+
+def output_folder(folder: str | Path, field: str) -> Path:
+    """``folder`` checked as a place to write into: a folder, or a path whose nearest existing
+    ancestor is a folder (so it can be created); creates nothing. Else InputError naming ``field``."""
+    folder = Path(folder)
+    probe = folder
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise InputError(field, "", f"{probe} is not a folder, so {folder} cannot be written into")
+    return folder
+
+
+@contextmanager
+def created_folder(folder: str | Path, field: str) -> Iterator[Path]:
+    """``folder`` (:func:`output_folder`) created with any missing parents for the writes in the
+    ``with`` block; if the block raises, the folders it created are removed again while empty."""
+    folder = output_folder(folder, field)
+    new = [p for p in (folder, *folder.parents) if not p.exists()]  # deepest first
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(field, "", f"cannot create the folder {folder}: {exc.strerror or exc}") from None
+    try:
+        yield folder
+    except BaseException:
+        for p in new:
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        raise

@@ -245,8 +245,11 @@ def test_bad_plans_are_one_line_errors(tmp_path, capsys, content, field):
     assert not (tmp_path / "o.html").exists()
 
 
-def test_html_into_a_missing_directory_is_an_input_error(plans, tmp_path, capsys):
+def test_html_into_a_missing_directory_creates_it_but_not_under_a_file(plans, tmp_path, capsys):
     path = tmp_path / "plan.json"
     path.write_text(json.dumps(plans[0]))
-    code, out, err = cli(capsys, "view", str(path), "--html", str(tmp_path / "nope" / "o.html"))
-    assert code == 2 and "--html" in err and out == ""
+    code, out, err = cli(capsys, "view", str(path), "--html", str(tmp_path / "new" / "dir" / "o.html"))
+    assert code == 0, err
+    assert (tmp_path / "new" / "dir" / "o.html").is_file()
+    code, out, err = cli(capsys, "view", str(path), "--html", str(path / "o.html"))
+    assert code == 2 and "--html" in err and "is not a folder" in err and out == ""

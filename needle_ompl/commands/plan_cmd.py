@@ -35,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import planning
     from .. import scene as scene_mod
     from ..path import write_json_atomic
+    from ..validate import created_folder, output_folder
 
     if not (math.isfinite(args.time) and args.time > 0):
         raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
@@ -56,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
     scene = scene_mod.load(args.scene)
     load_time = time.perf_counter() - t_load
     out = Path(args.out) if args.out else None
-    if out is not None and not out.parent.exists():
-        raise InputError("--out", "", f"directory {out.parent} does not exist")
+    if out is not None:
+        output_folder(out.parent, "--out")
     live = sys.stderr.isatty()
 
     def show(entry) -> None:
@@ -86,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         plan["risk"] = assess(args.scene, plan, spec, None, workers_of(args, spec.runs))
         print(f"risk: {describe(plan['risk'])}")
     if out is not None:
-        write_json_atomic(out, plan)
+        with created_folder(out.parent, "--out"):
+            write_json_atomic(out, plan)
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
     extra += f", scene {load_time:.2f} s, setup {result.stats['setup_time']:.2f} s"

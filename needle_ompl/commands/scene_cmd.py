@@ -5,13 +5,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import scene as scene_mod
+from ..anatomy import markups_points
 from ..errors import InputError
+from ..validate import created_folder
 from .sphere_options import add_protocol_arguments, protocol_from_args
 
 
@@ -34,16 +37,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fs.add_argument("--label-names", metavar="FILE",
                     help="names of a label map's labels: JSON {\"1\": \"artery\"}, a Slicer colour table "
                     "or an ITK-SNAP label description")
-    fs.add_argument("--insertion", required=True, metavar="X,Y,Z")
+    fs.add_argument("--insertion", metavar="X,Y,Z|MARKUPS", help="insertion site: RAS mm, or a point in "
+                    "a 3D Slicer markups file (FILE, FILE#LABEL or FILE#INDEX; .mrk.json or .fcsv, LPS or "
+                    "RAS), which must lie in the image; required unless --points gives it")
     fs.add_argument("--insertion-normal", metavar="DX,DY,DZ",
                     help="inward body-surface normal at the insertion site (with --max-angle)")
     fs.add_argument("--max-angle", type=float, metavar="RAD", help="largest angle to the normal")
     fs.add_argument("--patch-radius", type=float, default=0.0, metavar="MM",
                     help="enter anywhere on a disc of this radius around --insertion (a body-surface patch)")
     where = fs.add_mutually_exclusive_group(required=True)
-    where.add_argument("--target", metavar="X,Y,Z")
+    where.add_argument("--target", metavar="X,Y,Z|MARKUPS", help="target: RAS mm, or a markups point as for "
+                       "--insertion")
     where.add_argument("--target-structure", metavar="NAME",
                        help="the target is the point deepest inside this structure")
+    where.add_argument("--points", metavar="FILE.mrk.json|FILE.fcsv", help="insertion site and target from "
+                       "one Slicer point list: the points labelled insertion (or entry) and target, or its "
+                       "only two points in that order (instead of --insertion and --target)")
     fs.add_argument("--target-direction", metavar="DX,DY,DZ",
                     help="needle direction on arrival (default: from the insertion site toward the target)")
     fs.add_argument("--needle-from", metavar="SCENE.yaml", help="take needle and force model from this scene")
@@ -53,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fs.set_defaults(make=_from_segmentation)
     lp = sub.add_parser("lung-phantom", help="the procedural lung phantom: label-map NIfTI + scene")
     lp.add_argument("--seed", type=int, required=True)
-    lp.add_argument("--out", required=True, metavar="DIR")
+    lp.add_argument("--out", required=True, metavar="DIR", help="folder to write into (created if missing)")
     lp.set_defaults(emit=_lung_phantom)
     ve = sub.add_parser("vessels", help="lung vessels from a CT (HU threshold inside the lungs) added to a "
                         "Slicer segmentation as a new segment")
@@ -74,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ve.set_defaults(emit=_vessels)
     cc = sub.add_parser("chest-ct", help="the lung-biopsy scene on slicerio's chest CT: "
                         "DIR/chest_ct.seg.nrrd (with derived vessels) + DIR/lung_biopsy.yaml")
-    cc.add_argument("--out", required=True, metavar="DIR")
+    cc.add_argument("--out", required=True, metavar="DIR", help="folder to write into (created if missing)")
     cc.set_defaults(emit=_chest_ct)
 
 
@@ -97,6 +106,57 @@ def _numbers(flag: str, text: str, size: int | None = None) -> list[float]:
     if size is not None and len(values) != size:
         raise InputError(flag, "", f"expected {size} numbers, got {text!r}")
     return values
+
+
+def _point(flag: str, text: str) -> tuple[np.ndarray, str | None]:
+    """``X,Y,Z`` in RAS mm, else a markups reference (anything that is not a list of numbers):
+    (the point, the reference it was read from or None)."""
+    try:
+        [float(v) for v in text.split(",")]
+    except ValueError:
+        return _markups(flag, markups_points.resolve, text), text
+    return np.array(_numbers(flag, text, 3)), None
+
+
+def _markups(flag: str, read: Callable[[str], Any], text: str) -> Any:
+    """``read(text)`` with its InputError prefixed by ``flag`` (the message names the file)."""
+    try:
+        return read(text)
+    except InputError as exc:
+        raise InputError(flag, "", str(exc)) from None
+
+
+def _insertion_required(args: argparse.Namespace) -> bool:
+    """--insertion must be given unless another flag places the insertion site."""
+    return args.points is None
+
+
+def _endpoints(args: argparse.Namespace) -> tuple[tuple[np.ndarray, str | None] | None,
+                                                  tuple[np.ndarray, str | None] | None]:
+    """(insertion, target) from --points, or from --insertion and --target, each as (RAS point, the
+    markups reference it came from or None); None where no flag gives it (--target-structure)."""
+    if args.points is not None:
+        if args.insertion is not None:
+            raise InputError("--points", "", "gives the insertion site too: drop --insertion")
+        insertion, target = _markups("--points", markups_points.insertion_and_target, args.points)
+        return (insertion, args.points), (target, args.points)
+    if args.insertion is None and _insertion_required(args):
+        raise InputError("--insertion", "", "required (or --points FILE holding insertion and target)")
+    return (None if args.insertion is None else _point("--insertion", args.insertion),
+            None if args.target is None else _point("--target", args.target))
+
+
+def _inside(flag: str, given: tuple[np.ndarray, str | None] | None, low: np.ndarray,
+            high: np.ndarray) -> None:
+    """A point read from a markups file must lie in the segmentation image's box."""
+    if given is None or given[1] is None:
+        return
+    point, reference = given
+    if np.any(point < low) or np.any(point > high):
+        box = ", ".join(f"{a} {lo:.1f}..{hi:.1f}" for a, lo, hi in zip("xyz", low, high, strict=True))
+        where = ", ".join(f"{v:.1f}" for v in point)
+        raise InputError(flag, reference, f"point ({where}) RAS mm lies outside the segmentation image "
+                         f"({box}); is the file for this image?")
 
 
 def _names(flag: str, text: str, sep: str = ",") -> list[str | int]:
@@ -131,20 +191,23 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
     names = Path(args.label_names) if args.label_names else None
     if names is not None and not names.is_file():
         raise InputError("--label-names", "", f"no such file {names}")
+    given_insertion, given_target = _endpoints(args)
     seg = open_segmentation(image, names, FieldCache(out.parent))
     obstacles = _names("--obstacle-labels", args.obstacle_labels)
     seg.find(obstacles, "--obstacle-labels", "")
-    insertion = np.array(_numbers("--insertion", args.insertion, 3))
+    insertion = given_insertion[0]
     if args.target_structure is not None:
         (structure,) = seg.find([args.target_structure], "--target-structure", "")
         target, _ = deepest_point(seg, structure, "--target-structure")
     else:
-        target = np.array(_numbers("--target", args.target, 3))
+        target = given_target[0]
     if args.target_direction is not None:
         direction = _numbers("--target-direction", args.target_direction, 3)
     else:
         direction = (target - insertion).tolist()
     low, high = seg.bounds()
+    _inside("--points" if args.points else "--insertion", given_insertion, low, high)
+    _inside("--points" if args.points else "--target", given_target, low, high)
     entry: dict[str, Any] = {"type": "segmentation",
                              "image": os.path.relpath(image.resolve(), out.parent.resolve()),
                              "labels": obstacles}
@@ -186,9 +249,8 @@ def _lung_phantom(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise InputError("--seed", "", f"must be >= 0, got {args.seed}")
     out = Path(args.out)
-    if not out.is_dir():
-        raise InputError("--out", "", f"directory {out} does not exist")
-    path = write_phantom(args.seed, out)
+    with created_folder(out, "--out"):
+        path = write_phantom(args.seed, out)
     print(f"wrote {path} and {path.parent / 'lung_phantom.nii.gz'}")
     return 0
 
@@ -211,9 +273,8 @@ def _chest_ct(args: argparse.Namespace) -> int:
     from ..scenes.chest_ct import SEG_NAME, write_chest_ct
 
     out = Path(args.out)
-    if not out.is_dir():
-        raise InputError("--out", "", f"directory {out} does not exist")
-    path = write_chest_ct(out)
+    with created_folder(out, "--out"):
+        path = write_chest_ct(out)
     print(f"wrote {path} and {out / SEG_NAME}")
     return 0
 
@@ -222,9 +283,8 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "emit", None) is not None:
         return args.emit(args)
     out = Path(args.out)
-    if not out.parent.exists():
-        raise InputError("--out", "", f"directory {out.parent} does not exist")
-    scene = args.make(args)
-    scene_mod.save(out, scene)
+    with created_folder(out.parent, "--out"):
+        scene = args.make(args)
+        scene_mod.save(out, scene)
     print(f"wrote {out}: {scene.name}, {len(scene.obstacles)} obstacles")
     return 0

@@ -76,8 +76,10 @@ def _check(args: argparse.Namespace) -> None:
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise InputError("--" + name.replace("_", "-"), "", f"must be positive, got {value}")
-    if args.html is not None and not Path(args.html).parent.exists():
-        raise InputError("--html", "", f"directory {Path(args.html).parent} does not exist")
+    if args.html is not None:
+        from ..validate import output_folder
+
+        output_folder(Path(args.html).parent, "--html")
     if args.image_window is not None and args.image is None:
         raise InputError("--image-window", "", "needs --image")
 

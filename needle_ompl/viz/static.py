@@ -18,8 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError
 from ..scene import Scene
+from ..validate import created_folder
 from .colours import PlanView
 from .meshcat_scene import BuiltScene, Markers, ViewOptions, build_scene
 from .page import apply_command, html_page
@@ -73,18 +73,17 @@ def record(views: Sequence[PlanView], scene: Scene | None = None, markers: Marke
 def write_atomic(path: str | Path, text: str, field: str = "--html") -> int:
     """Write ``text`` through a temporary file in the same folder and rename; returns bytes."""
     path = Path(path)
-    if not path.parent.exists():
-        raise InputError(field, "", f"directory {path.parent} does not exist")
     data = text.encode("utf-8")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with created_folder(path.parent, field):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
     return len(data)
 
 
