@@ -20,7 +20,8 @@ import pytest
 import trimesh
 
 from needle_ompl import planning, scene
-from needle_ompl.export import centreline
+from needle_ompl.anatomy import markups_points
+from needle_ompl.export import centreline, slicer_markups
 from needle_ompl.params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION
 from needle_ompl.path import NeedlePath
 
@@ -446,8 +447,8 @@ def test_model_needs_the_needle_diameter(tmp_path):
 
 @pytest.mark.parametrize("args,names", [
     (["--slicer", "{out}/x.mrk.json", "--coordinate-system", "XYZ"], ["--coordinate-system", "XYZ"]),
-    (["--slicer", "{out}/missing/x.mrk.json"], ["missing", "--slicer", "does not exist"]),
-    (["--slicer-model", "{out}/missing/x.vtk"], ["missing", "--slicer-model"]),
+    (["--slicer", "{out}/../hand.json/x.mrk.json"], ["hand.json", "--slicer", "is not a folder"]),
+    (["--slicer-model", "{out}/../hand.json/x.vtk"], ["hand.json", "--slicer-model", "is not a folder"]),
     (["--slicer", "{out}/x.json"], ["x.json", "--slicer", ".mrk.json"]),
     (["--slicer", "{out}/x.mrk.json", "--slicer-model", "{out}/x.obj"], ["x.obj", "--slicer-model"]),
     (["--slicer", "{out}/.mrk.json"], [".mrk.json", "--slicer"]),
@@ -491,3 +492,108 @@ def test_tube_refuses_a_right_angle():
     corner = np.array([[0.0, 0, 0], [0, 0, 1], [1, 0, 1]])
     with pytest.raises(InputError, match=r"points\[1\]"):
         tube_mesh(corner, 0.1)
+
+
+def test_missing_output_folders_are_created(hand_file, tmp_path):
+    a, b = tmp_path / "new" / "a" / "x.mrk.json", tmp_path / "new" / "b" / "x.stl"
+    r = run(hand_file, "--slicer", a, "--slicer-model", b)
+    assert r.returncode == 0, r.stderr
+    assert a.is_file() and b.is_file()
+
+
+# --------------------------------------------------------------------------------------------
+# Reading the export back, and several plans in one markups file
+
+
+@pytest.mark.parametrize("system", ["RAS", "LPS"])
+def test_exported_points_read_back_to_the_same_ras_points(real_plan, tmp_path, system):
+    pts = np.array(json.loads(real_plan.read_text())["points"])
+    out = tmp_path / "plan.mrk.json"
+    assert run(real_plan, "--slicer", out, "--coordinate-system", system).returncode == 0
+    for ref, want in ((f"{out}#insertion", pts[0]), (f"{out}#target", pts[-1]), (f"{out}#0", pts[0]),
+                      (f"{out}#1", pts[-1])):
+        np.testing.assert_array_equal(markups_points.resolve(ref), want)
+    insertion, target = markups_points.insertion_and_target(out)
+    np.testing.assert_array_equal(insertion, pts[0])
+    np.testing.assert_array_equal(target, pts[-1])
+
+
+@pytest.mark.parametrize("system", ["RAS", "LPS"])
+def test_one_plan_is_written_as_before(real_plan, tmp_path, system):
+    out = tmp_path / "one.mrk.json"
+    assert run(real_plan, "--slicer", out, "--coordinate-system", system).returncode == 0
+    assert out.read_text() == slicer_markups.dumps(centreline.read(real_plan), system)
+
+
+@pytest.fixture(scope="module")
+def three_plans(real_plan, tmp_path_factory) -> list[Path]:
+    """Three force plans of the default scene (seeds 1, 2, 3): one target, three paths."""
+    folder = tmp_path_factory.mktemp("three")
+    paths = [folder / "force.json"]
+    paths[0].write_text(real_plan.read_text())
+    sc = scene.load(ROOT / "scenes" / "default.yaml")
+    for seed in (2, 3):
+        result = planning.plan(sc, "force", "rgrrt", 0.5, seed=seed)
+        assert result.solved
+        paths.append(folder / f"force.{seed}.json")
+        paths[-1].write_text(json.dumps(planning.plan_to_dict(result)))
+    return paths
+
+
+@pytest.mark.parametrize("system", ["RAS", "LPS"])
+def test_three_plans_in_one_markups_file(three_plans, tmp_path, system):
+    out = tmp_path / "all.mrk.json"
+    r = run(*three_plans, "--slicer", out, "--coordinate-system", system)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("wrote") == 1 and "3 plans" in r.stdout
+    doc = json.loads(out.read_text())
+    check_schema(doc)
+    assert [m["type"] for m in doc["markups"]] == ["Curve", "Curve", "Curve", "Fiducial"]
+    sign = LPS if system == "LPS" else 1.0
+    plans = [json.loads(p.read_text()) for p in three_plans]
+    for curve, plan, path in zip(doc["markups"][:3], plans, three_plans, strict=True):
+        assert curve["name"] == path.name[:-len(".json")]  # force, force.2, force.3
+        assert curve["coordinateSystem"] == system
+        np.testing.assert_array_equal(positions(curve) * sign, centreline.read(path).points)
+        np.testing.assert_array_equal(positions(curve) * sign, np.array(plan["points"]))
+        (meas,) = curve["measurements"]
+        assert meas["name"] == "f_perp" and meas["units"] == "mN/mm"
+        np.testing.assert_allclose(meas["controlPointValues"], expected_f_perp(plan), rtol=1e-6, atol=1e-12)
+    fid = doc["markups"][3]
+    labels = [cp["label"] for cp in fid["controlPoints"]]
+    assert labels == ["insertion", "insertion 2", "insertion 3", "target"]
+    ends = positions(fid) * sign
+    np.testing.assert_array_equal(ends[:3], [p["points"][0] for p in plans])
+    for plan in plans:
+        assert np.linalg.norm(ends[3] - np.array(plan["points"][-1])) <= 1e-3
+        assert np.linalg.norm(ends[3] - np.array(plan["scene"]["target"])) <= 1e-6
+    np.testing.assert_array_equal(markups_points.resolve(f"{out}#insertion 3"), plans[2]["points"][0])
+    insertion, target = markups_points.insertion_and_target(out)
+    np.testing.assert_array_equal(insertion, plans[0]["points"][0])
+    np.testing.assert_array_equal(target, ends[3])
+
+
+def test_repeated_stems_get_distinct_curve_names(three_plans, tmp_path):
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "force.json").write_text(three_plans[1].read_text())
+    out = tmp_path / "two.mrk.json"
+    assert run(three_plans[0], other / "force.json", "--slicer", out).returncode == 0
+    doc = json.loads(out.read_text())
+    assert [m["name"] for m in doc["markups"][:2]] == ["force", "force (2)"]
+
+
+def test_several_plans_are_all_checked_before_anything_is_written(three_plans, hand_file, tmp_path):
+    out = tmp_path / "out"
+    r = run(*three_plans, "--slicer", out / "x.mrk.json", "--slicer-model", out / "x.vtk")
+    assert_refused(r, "--slicer-model", "one PLAN.json")
+    r = run(three_plans[0], hand_file, "--slicer", out / "x.mrk.json")  # another target
+    assert_refused(r, "hand.json", "points", "share their target")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(broken(lambda p: p.update(solved=False))))
+    assert_refused(run(*three_plans, bad, "--slicer", out / "x.mrk.json"), "bad.json", "solved")
+    assert not out.exists()
+    second = tmp_path / "p.mrk.json"  # a plan file with a markups name: not overwritten
+    second.write_text(three_plans[1].read_text())
+    assert_refused(run(three_plans[0], second, "--slicer", second), "p.mrk.json", "overwrite")
+    assert second.read_text() == three_plans[1].read_text()
