@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from .. import planning
     from .. import scene as scene_mod
     from ..path import write_json_atomic
+    from ..validate import created_folder, output_folder
 
     if not (math.isfinite(args.time) and args.time > 0):
         raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
@@ -72,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
                          "has a fixed insertion site (scene from-segmentation --entry skin)")
     load_time = time.perf_counter() - t_load
     out = Path(args.out) if args.out else None
-    if out is not None and not out.parent.exists():
-        raise InputError("--out", "", f"directory {out.parent} does not exist")
+    if out is not None:
+        output_folder(out.parent, "--out")
     live = sys.stderr.isatty()
 
     def show(entry) -> None:
@@ -115,8 +116,9 @@ def run(args: argparse.Namespace) -> int:
     if out is not None:
         from ..alternatives import numbered
 
-        for rank, plan in enumerate(plans, 1):
-            write_json_atomic(numbered(out, rank), plan)
+        with created_folder(out.parent, "--out"):
+            for rank, plan in enumerate(plans, 1):
+                write_json_atomic(numbered(out, rank), plan)
     solved = [p for p in plans if p["solved"]]
     if solved and args.view:
         from ..viz.live import view_plans
