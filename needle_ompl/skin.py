@@ -21,7 +21,8 @@ balls a caller excludes (:meth:`SkinRegion.without`, for alternative plans). Str
 must not be crossed under the skin (ribs) are obstacles of the scene.
 
 A plan enters at an admissible point x with needle direction z when the angle between z and
-n(x) is at most ``max_angle``, and every point of the shaft after x lies in the body
+n(x) is at most ``max_angle`` (and so is the angle to the normal of the skin smoothed over
+:data:`SMOOTH` voxels: n follows the voxels' staircase), and every point of the shaft after x lies in the body
 (D >= -:data:`INSIDE_SLACK`). The backward search connects a tip frame (p, R) to the point
 where its backward tangent line p - t z leaves the body (a straight last arc) if that point is
 admissible, else to the admissible point nearest it; goal samples are uniform over the
@@ -48,6 +49,11 @@ INSIDE_SLACK = 0.1
 SNAP = 1.0
 """Voxels: a skin point this close (in units of the largest spacing) to an admissible point
 counts as on the admissible surface (:meth:`SkinRegion.distance`)."""
+SMOOTH = 2.0
+"""Voxels: the scale of the smoothed skin normal. On a voxel surface the field's own gradient
+follows the staircase (on an elliptic cylinder of 1.5 x 1.5 x 2.5 mm voxels it lies up to
+0.63 rad from the true normal); central differences 2 voxels apart stay within 0.23 rad. An
+entry must lie within the angle of both."""
 NEWTON_STEPS = 3
 
 
@@ -118,9 +124,16 @@ class SkinRegion:
         g = self.depth.gradient(np.asarray(p, float)[None, :])[0]
         return g / max(float(np.linalg.norm(g)), 1e-12)
 
+    def smooth_normal(self, p: np.ndarray) -> np.ndarray:
+        """The inward normal of the skin smoothed over SMOOTH voxels (central differences of D
+        that far apart), which follows the body's shape rather than its voxel staircase."""
+        g = self.depth.gradient(np.asarray(p, float)[None, :], SMOOTH * self.spacing)[0]
+        return g / max(float(np.linalg.norm(g)), 1e-12)
+
     def admits(self, p: np.ndarray, z: np.ndarray) -> bool:
-        """Needle direction z at entry point p lies within ``max_angle`` of the inward normal."""
-        return float(self.normal(p) @ z) >= self.cos_max
+        """Needle direction z at entry point p lies within ``max_angle`` of the inward normal,
+        both the field's own (:meth:`normal`) and the smoothed one (:meth:`smooth_normal`)."""
+        return float(self.normal(p) @ z) >= self.cos_max and float(self.smooth_normal(p) @ z) >= self.cos_max
 
     def admits_direction(self, z: np.ndarray) -> bool:  # noqa: ARG002 - point-free form: see admits
         return True

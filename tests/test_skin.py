@@ -119,14 +119,14 @@ def test_every_entry_lies_on_the_body_surface_within_the_angle_and_the_shaft_sta
         assert np.allclose(points[0], entry, atol=1e-6)
         # on the surface: within one voxel of the voxel boundary
         assert np.min(np.linalg.norm(faces - entry, axis=1)) <= SPACING.max()
-        # the angle to the normal of the independent field (at the nearest voxel) is within the
-        # limit (plus the field's staircase: a voxel face normal differs by up to a few degrees)
-        i = tuple(np.clip(np.rint((entry - ORIGIN) / SPACING).astype(int), 0, np.array(SHAPE) - 1))
-        n = np.array([gx[i], gy[i], gz[i]])
+        # the angle to the normal of the independent field (its gradient interpolated at the
+        # entry) is within the limit, to the difference of the two discrete gradients
+        at = ((entry - ORIGIN) / SPACING)[:, None]
+        n = np.array([ndimage.map_coordinates(g, at, order=1)[0] for g in (gx, gy, gz)])
         z = points[1] - points[0]
         angle = math.acos(float(n @ z) / (np.linalg.norm(n) * np.linalg.norm(z)))
         assert plan["entry"]["angle"] <= MAX_ANGLE + 1e-9
-        assert angle <= MAX_ANGLE + 0.15
+        assert angle <= MAX_ANGLE + 0.1
         # after the entry no point of the shaft lies outside the body (to half a voxel)
         idx = np.clip(np.rint((points[1:] - ORIGIN) / SPACING).astype(int), 0, np.array(SHAPE) - 1)
         assert np.all(to_body[idx[:, 0], idx[:, 1], idx[:, 2]] <= SPACING.max() / 2 + 1e-9)
