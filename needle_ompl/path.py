@@ -119,6 +119,21 @@ class NeedlePath:
         return Centreline(np.concatenate(s_all), np.vstack(pts), np.vstack(tans),
                           np.concatenate(segs))
 
+    def points_at(self, s: np.ndarray) -> np.ndarray:
+        """Centreline points (m, 3) at arc lengths ``s`` (m,) from the base, clipped to [0, L]."""
+        s = np.clip(np.asarray(s, float).reshape(-1), 0.0, self.total_length)
+        if self.n_segments == 0:
+            return np.repeat(self.start_position[None, :], s.size, axis=0)
+        bounds = self.boundaries
+        seg = np.clip(np.searchsorted(bounds, s, side="right") - 1, 0, self.n_segments - 1)
+        out = np.empty((s.size, 3))
+        for i, (p, R) in enumerate(self.frames()[:-1]):
+            m = seg == i
+            if m.any():
+                out[m] = arc_points(p, R, float(self.curvature[i]), float(self.bend_angle[i]),
+                                    s[m] - bounds[i])[0]
+        return out
+
     def reversed_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(curvature, bend_angle, length) tip -> base, as a backward search builds them."""
         return self.curvature[::-1], self.bend_angle[::-1], self.length[::-1]

@@ -73,6 +73,15 @@ def test_sampling_spacing_joins_and_end():
     np.testing.assert_allclose(c.points[0], [1, 2, 3])
 
 
+def test_points_at_arc_lengths_are_the_sampled_points():
+    path = NeedlePath([0.0, 0.02, 0.01], [0.0, 1.0, -2.0], [10.3, 20.0, 7.77],
+                      [1.0, 2.0, 3.0], geometry.frame_from_direction([0, 1, 1]))
+    c = path.sample(0.3)
+    order = np.random.default_rng(0).permutation(c.s.size)  # any order, joins included
+    np.testing.assert_allclose(path.points_at(c.s[order]), c.points[order], atol=1e-12)
+    np.testing.assert_allclose(path.points_at(np.array([-1.0, 99.0])), c.points[[0, -1]], atol=1e-12)
+
+
 def test_json_round_trip(tmp_path):
     path = NeedlePath([0.0, 0.02], [0.3, 1.0], [10.0, 20.0], [1.0, 2.0, 3.0],
                       geometry.frame_from_direction([1, 0, 1]))
