@@ -2,8 +2,9 @@
 
 The top of the package holds the force model (:mod:`.force`, :mod:`.params`), the needle's
 geometry and paths (:mod:`.geometry`, :mod:`.path`), the world (:mod:`.scene`,
-:mod:`.obstacles`, :mod:`.collision`, :mod:`.insertion`, :mod:`.tissue_field`) and the OMPL
-problem (:mod:`.space`, :mod:`.problem`, :mod:`.planning`, :mod:`.plugins`). Sub-systems have
+:mod:`.obstacles`, :mod:`.collision`, :mod:`.insertion`, :mod:`.tissue_field`), the OMPL
+problem (:mod:`.space`, :mod:`.problem`, :mod:`.planning`, :mod:`.plugins`) and what a plan
+passes close to (:mod:`.closest`). Sub-systems have
 folders of their own: ``anatomy``, ``fitting``, ``studies``, ``simulation``, ``export``,
 ``viz`` and ``commands`` (the CLI); the plugins ``planners``, ``costs`` and ``scenes``.
 

@@ -5,7 +5,9 @@ reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart),
 (bottleneck cost, mN/mm), ``insertion_force`` (mN), ``shear_depth`` (mm or null), ``length``
 (mm), ``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
 per improved solution: ``time``, ``max_force``, ``length``, ``c_max``), ``needle``,
-``force_model``, ``scene`` and ``stats``; optionally ``tree`` (RG-RRT's search tree as
+``force_model``, ``scene``, ``stats`` and ``closest`` (the closest approach of the centreline to
+every obstacle, nearest first: ``obstacle``, ``distance`` mm, ``depth`` mm from the insertion
+point, ``point``; :mod:`needle_ompl.closest`); optionally ``tree`` (RG-RRT's search tree as
 [[x0, y0, z0], [x1, y1, z1]] node-to-parent chords, mm).
 """
 
@@ -23,6 +25,7 @@ from ompl import base as ob
 from ompl import util as ou
 
 from . import force, plugins
+from .closest import closest_approaches
 from .path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
 from .problem import NeedleProblem
 from .scene import Scene
@@ -124,8 +127,9 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def plan_to_dict(result: PlanResult) -> dict[str, Any]:
-    """The plan-file form of a result."""
+def plan_to_dict(result: PlanResult, closest: bool = True) -> dict[str, Any]:
+    """The plan-file form of a result (without ``closest``: no closest approaches, for callers
+    that keep only the costs)."""
     s = result.scene
     out: dict[str, Any] = {"format": PLAN_FORMAT, "version": FORMAT_VERSION}
     if result.path is not None:
@@ -143,9 +147,13 @@ def plan_to_dict(result: PlanResult) -> dict[str, Any]:
             else force.shear_depth(p.curvature, p.length, model, model.f_shear, p.tissue),
             "length": p.total_length,
         })
+        if closest:
+            out["closest"] = [a.to_dict() for a in closest_approaches(p, s.obstacles)]
     else:
         out.update({"segments": [], "points": [], "max_force": None, "insertion_force": None,
                     "shear_depth": None, "length": None})
+        if closest:
+            out["closest"] = []
     out.update({
         "solved": result.solved,
         "objective": result.objective,

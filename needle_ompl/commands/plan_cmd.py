@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from .. import planning
     from .. import scene as scene_mod
+    from ..closest import describe
     from ..path import write_json_atomic
 
     if not (math.isfinite(args.time) and args.time > 0):
@@ -95,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
               f"length {plan['length']:.2f} mm, "
               f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"
               f"{extra} ({args.planner}, {args.cost}, seed {args.seed}, {args.time:g} s)"
-              + (", interrupted" if result.interrupted else ""))
+              + (", interrupted" if result.interrupted else "")
+              + (f"; closest: {describe(plan['closest'])}" if plan["closest"] else ""))
     else:
         print(f"no plan for {scene.name} within {args.time:g} s ({args.planner}, {args.cost}, "
               f"seed {args.seed}{extra})")

@@ -136,7 +136,7 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
         result = plan_for_risk(scene, study.planner, study.time, seed, study.epsilon)
     else:
         result = plan(scene, objective, study.planner, study.time, seed, study.epsilon)
-    body = plan_to_dict(result)
+    body = plan_to_dict(result, closest=False)
     keep = ("solved", "max_force", "length", "insertion_force", "shear_depth", "trace", "start",
             "segments", "stats", "interrupted", "needle", "force_model")
     return {"format": RECORD_FORMAT, "version": 1, "scene": index, "scene_name": scene.name,
