@@ -7,7 +7,9 @@ reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart),
 patch's / cone's axis, null without one, ``angle`` between the needle and it, rad),
 ``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
 per improved solution: ``time``, ``max_force``, ``length``, ``c_max``), ``needle``,
-``force_model``, ``scene`` and ``stats``; optionally ``tree`` (RG-RRT's search tree as
+``force_model``, ``scene``, ``stats`` and ``closest`` (the closest approach of the centreline to
+every obstacle, nearest first: ``obstacle``, ``distance`` mm, ``depth`` mm from the insertion
+point, ``point``; :mod:`needle_ompl.closest`); optionally ``tree`` (RG-RRT's search tree as
 [[x0, y0, z0], [x1, y1, z1]] node-to-parent chords, mm).
 """
 
@@ -25,6 +27,7 @@ from ompl import base as ob
 from ompl import util as ou
 
 from . import force, plugins
+from .closest import closest_approaches
 from .insertion import region_of
 from .path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
 from .problem import NeedleProblem
@@ -127,8 +130,9 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def plan_to_dict(result: PlanResult) -> dict[str, Any]:
-    """The plan-file form of a result."""
+def plan_to_dict(result: PlanResult, closest: bool = True) -> dict[str, Any]:
+    """The plan-file form of a result (without ``closest``: no closest approaches, for callers
+    that keep only the costs)."""
     s = result.scene
     out: dict[str, Any] = {"format": PLAN_FORMAT, "version": FORMAT_VERSION}
     if result.path is not None:
@@ -147,9 +151,13 @@ def plan_to_dict(result: PlanResult) -> dict[str, Any]:
             "length": p.total_length,
             "entry": region_of(s).entry(p.start_position, p.start_rotation[:, 2]),
         })
+        if closest:
+            out["closest"] = [a.to_dict() for a in closest_approaches(p, s.obstacles)]
     else:
         out.update({"segments": [], "points": [], "max_force": None, "insertion_force": None,
                     "shear_depth": None, "length": None, "entry": None})
+        if closest:
+            out["closest"] = []
     out.update({
         "solved": result.solved,
         "objective": result.objective,

@@ -129,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _report(scene, result, plan, args: argparse.Namespace, load_time: float, rank: int | None) -> None:
     """The summary line of one plan (``rank`` among alternatives)."""
+    from ..closest import describe
+
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
     extra += f", scene {load_time:.2f} s, setup {result.stats['setup_time']:.2f} s"
@@ -143,7 +145,8 @@ def _report(scene, result, plan, args: argparse.Namespace, load_time: float, ran
               f"length {plan['length']:.2f} mm{where}, "
               f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"
               f"{extra} ({args.planner}, {args.cost}, seed {args.seed}, {args.time:g} s)"
-              + (", interrupted" if result.interrupted else ""))
+              + (", interrupted" if result.interrupted else "")
+              + (f"; closest: {describe(plan['closest'])}" if plan["closest"] else ""))
     else:
         print(f"no plan for {head} within {args.time:g} s ({args.planner}, {args.cost}, "
               f"seed {args.seed}{extra})")
