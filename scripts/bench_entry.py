@@ -81,7 +81,8 @@ def scene_inputs(name: str, out: Path) -> list[str]:
         folder = ROOT / "scenes" / "lung_phantom"
         obj = yaml.safe_load((folder / "scene.yaml").read_text())
         t = obj["target"]
-        return [str(folder / "lung_phantom.nii.gz"), "--label-names", str(folder / "lung_phantom_labels.json"),
+        return [str(folder / "lung_phantom.nii.gz"),
+                "--label-names", str(folder / "lung_phantom_labels.json"),
                 "--obstacle-labels", "airway,artery,vein,mediastinum",
                 "--target", ",".join(map(str, t["position"])), "--target-direction",
                 ",".join(map(str, t["direction"])),
@@ -91,13 +92,14 @@ def scene_inputs(name: str, out: Path) -> list[str]:
 
         data = bench_anatomy.make_inputs()
         return [data["image"], "--obstacle-labels", "2,3,4", "--target", ",".join(map(str, data["target"])),
-                "--tissue-labels", bench_anatomy.TISSUE, "--needle-from", str(bench_anatomy.OUT / "needle.yaml")]
+                "--tissue-labels", bench_anatomy.TISSUE,
+                "--needle-from", str(bench_anatomy.OUT / "needle.yaml")]
     raise SystemExit(f"unknown scene {name!r}")
 
 
 def grid_points(scene, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Admissible skin points thinned to one per ``spacing``-mm cube, and their normals."""
-    pts, nrm = scene.skin.points, scene.skin.normals
+    pts = scene.skin.points
     cell = np.floor(pts / spacing).astype(np.int64)
     centre = (cell + 0.5) * spacing
     off = np.linalg.norm(pts - centre, axis=1)
@@ -205,7 +207,8 @@ def main() -> None:
         speed = "-" if g is None else f"{g['plan_seconds'] / args.search_time:.0f}x"
         print(f"| {name} | {row['build']['wall']:.2f} ({row['build_cached']['wall']:.2f}) / "
               f"{max(row['build']['peak_mb'], max(s['peak_mb'] for s in row['search'])):.0f} | {first:.3f} | "
-              f"{med:.3f} ({', '.join(f'{c:.3f}' for c in costs)}) | {grid_txt} | {ratio} | {gtime} | {speed} |")
+              f"{med:.3f} ({', '.join(f'{c:.3f}' for c in costs)}) | {grid_txt} | {ratio} | {gtime} | "
+              f"{speed} |")
 
 
 if __name__ == "__main__":
