@@ -53,7 +53,8 @@ class PlanResult:
     tree: np.ndarray | None = None
     """RG-RRT's final search tree as (M, 2, 3) node-to-parent segments (mm), when kept."""
     solutions: list[NeedlePath] = field(default_factory=list)
-    """Every solution found, in order (each cheaper than the last); ``path`` is the last."""
+    """Every solution found, in order (each cheaper than the last, or as cheap and shorter);
+    ``path`` is the last."""
 
     @property
     def solved(self) -> bool:

@@ -55,6 +55,10 @@ follows the staircase (on an elliptic cylinder of 1.5 x 1.5 x 2.5 mm voxels it l
 0.63 rad from the true normal); central differences 2 voxels apart stay within 0.23 rad. An
 entry must lie within the angle of both."""
 NEWTON_STEPS = 3
+NEAR_SHARE = 0.5
+"""Share of the goal samples drawn near the target (:meth:`SkinRegion.sample`)."""
+NEAR_SD = 0.02
+"""Their rank's spread, as a share of the admissible points."""
 
 
 @dataclass(frozen=True)
@@ -106,11 +110,13 @@ class SkinRegion:
     radius = 0.0
 
     def __init__(self, spec: SkinSpec, depth: DistanceFieldWorld, points: np.ndarray, normals: np.ndarray,
-                 tolerance: float, center: np.ndarray, spacing: float,
+                 tolerance: float, center: np.ndarray, spacing: float, target: np.ndarray,
                  excluded: tuple[tuple[np.ndarray, float], ...] = ()) -> None:
         from scipy.spatial import cKDTree
 
         self.spec, self.depth, self.points, self.normals = spec, depth, points, normals
+        self.target = target
+        self.by_distance = np.argsort(np.linalg.norm(points - target, axis=1), kind="stable")
         self.max_angle, self.tolerance, self.center = spec.max_angle, tolerance, center
         self.spacing = spacing
         self.excluded = excluded
@@ -156,8 +162,13 @@ class SkinRegion:
         return self.points[j]
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
-        """A goal sample: an admissible point, uniformly."""
-        return self.points[int(rng.integers(self.points.shape[0]))]
+        """A goal sample: an admissible point, uniformly or (with probability NEAR_SHARE) of
+        rank |N(0, NEAR_SD)| x m among them by distance from the target (short needles first:
+        the straight ones cost nothing and the shortest of them is the best)."""
+        m = self.points.shape[0]
+        if rng.random() < NEAR_SHARE:
+            return self.points[self.by_distance[min(m - 1, int(abs(rng.normal()) * NEAR_SD * m))]]
+        return self.points[int(rng.integers(m))]
 
     def distance(self, p: np.ndarray) -> float:
         """|D(p)| plus how much farther than SNAP voxels p lies from the admissible points:
@@ -192,7 +203,7 @@ class SkinRegion:
         if not keep.any():
             raise InputError("--alternatives", "", "no admissible skin point is left")
         return SkinRegion(self.spec, self.depth, self.points[keep], self.normals[keep],
-                          self.tolerance, self.center, self.spacing,
+                          self.tolerance, self.center, self.spacing, self.target,
                           (*self.excluded, (np.asarray(point, float), float(radius))))
 
 
@@ -262,7 +273,8 @@ def build_region(spec: SkinSpec, body: np.ndarray, affine: np.ndarray, depth: Di
         center = (spec.within[0] if spec.within is not None
                   else points[int(np.argmin(np.linalg.norm(points - target, axis=1)))])
     spacing = float(np.linalg.norm(np.asarray(affine, float)[:3, :3], axis=0).max())
-    return SkinRegion(spec, depth, points, normals, tolerance, np.asarray(center, float), spacing)
+    return SkinRegion(spec, depth, points, normals, tolerance, np.asarray(center, float), spacing,
+                      np.asarray(target, float))
 
 
 def parse_spec(source: str, ins: dict[str, Any], base_dir: Path | None) -> SkinSpec:

@@ -6,6 +6,8 @@
         c_max <- C(pi) / (1 + eps)
         report pi
 
+At a cost of 0 (a straight needle: no shaft force) c_max stays 0 and the search goes on for
+shorter plans of the same cost: a tie replaces the best plan only when it is shorter.
 Every improved solution is added to this planner's problem definition and to ``trace``
 (time since the inner planner was set up at which it returned the solution, bottleneck force,
 length, and the c_max in force when it was found). The inner planner works on its own
@@ -58,7 +60,8 @@ class BottleneckPlanner(ob.Planner):
         self.trace: list[TraceEntry] = []
         self.best_path: NeedlePath | None = None
         self.solutions: list[NeedlePath] = []
-        """Every solution of the search, in the order found (each cheaper than the last)."""
+        """Every solution of the search, in the order found (each cheaper than the last, or as
+        cheap and shorter)."""
         self.first_solution_time: float | None = None
         self._keeps_tree = hasattr(inner, "tree")
         self._pdef: ob.ProblemDefinition | None = None
@@ -117,6 +120,9 @@ class BottleneckPlanner(ob.Planner):
             if not cost <= prob.threshold.value or not _reaches_insertion(prob, path):
                 continue
             needle_path = prob.path_from_control(path)
+            if self.trace and not (cost < self.trace[-1].objective_cost
+                                   or needle_path.total_length < self.best_path.total_length):
+                continue  # a tie (the threshold stays at a cost of 0) only counts when shorter
             entry = TraceEntry(found,
                                force.bottleneck_cost(needle_path.curvature, needle_path.length, prob.params,
                                                      needle_path.tissue),

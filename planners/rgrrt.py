@@ -13,7 +13,9 @@ from the root with the limit raised by 5 %.
 
 With a free target direction, node 0 stands for the target in any direction: when it is the
 nearest node of a sample, a root aimed along the straight line from the sample is planted and
-the tree grows from it (so the last piece of a plan may arrive from anywhere).
+the tree grows from it (so the last piece of a plan may arrive from anywhere); every goal
+sample on a patch or the skin is first tried as a straight needle from the target (no shaft
+force at all).
 
 The tree stays in numpy arrays (:mod:`rgrrt_tree`); OMPL states exist only for the solution.
 Successive ``solve`` calls (the bottleneck driver lowering c_max) keep the tree: nodes above
@@ -163,6 +165,11 @@ class RGRRT(ob.Planner):
                 self.attempt_iterations += 1
                 to_goal = self._coins[k] < bias
                 q = region.sample(self._rng) if to_goal else self._samples[k]
+                if to_goal and free_root and region.is_patch:  # a point: one line, tried below
+                    j = self._straight(q, threshold, consts)
+                    if j >= 0:
+                        self.attempt_iterations = 0
+                        return self._solution(j)
                 t = self.tree
                 i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, threshold,
                                                      kmax, max_len, free_root)
@@ -197,6 +204,25 @@ class RGRRT(ob.Planner):
                 self._restart()
             if ptc.eval():
                 return None
+
+    def _straight(self, q: np.ndarray, threshold: float, consts) -> int:
+        """A straight needle from the target back to goal sample q (free target direction: a
+        root aimed from q), if admissible and within the threshold; its base node or -1."""
+        prob = self.problem
+        target = prob.scene.target
+        L = float(np.linalg.norm(target - q))
+        if not 0.0 < L <= prob.scene.needle.max_length:
+            return -1
+        R = frame_from_direction(target - q)
+        if not prob.entry_ok(target, R, 0.0, 0.0, L):
+            return -1
+        i = self._plant_root(q)
+        n_r, n_n, fcost = self._edge(i, 0.0, 0.0, L, consts)
+        key = L if prob.length_cost else fcost
+        if not key <= threshold:
+            return -1
+        p2, R2 = backward_arc(target, R, 0.0, 0.0, L)
+        return self.tree.add(p2, R2, n_r, n_n, fcost, key, L, i, 0.0, 0.0, L)
 
     def _try_connect(self, i: int, threshold: float, consts) -> int:
         """Add the exact arc from node i to the insertion region if admissible; its index or -1."""

@@ -183,6 +183,24 @@ def test_the_target_direction_is_free_by_default(folder, tmp_path):
     assert scene_mod.load(out).target_direction is None
 
 
+def test_with_a_free_arrival_the_force_planner_takes_the_shortest_straight_needle(folder, tmp_path):
+    """Every straight needle costs 0: ties go to the shorter plan, so the plan approaches the
+    shortest admissible straight line, the distance from the target to the body's boundary
+    (brute force over the voxel faces)."""
+    out = tmp_path / "s.yaml"
+    r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
+            ",".join(map(str, TARGET)), "--entry", "skin", "--out", out)
+    assert r.returncode == 0, r.stderr
+    r = cli("plan", out, "--time", "1", "--out", tmp_path / "p.json")
+    assert r.returncode == 0, r.stderr
+    plan = json.loads((tmp_path / "p.json").read_text())
+    nearest = float(np.min(np.linalg.norm(_boundary_faces(masks()["body"]) - TARGET, axis=1)))
+    assert plan["max_force"] == pytest.approx(0.0, abs=1e-9)
+    assert nearest - SPACING.max() <= plan["length"] <= nearest + 3.0
+    zero = [e["length"] for e in plan["trace"] if e["max_force"] <= 1e-9]
+    assert len(zero) > 1 and plan["length"] == pytest.approx(min(zero))  # the shortest tie won
+
+
 def test_the_phantom_plans_from_the_skin(tmp_path):
     phantom = Path(__file__).resolve().parents[1] / "scenes" / "lung_phantom"
     scene = tmp_path / "skin.yaml"
