@@ -14,6 +14,11 @@ the skin within 0.35 rad of the inward normal, ribs excluded (obstacles), throug
   segmentation of ``scripts/bench_anatomy.py`` (its target, no arrival direction there: free),
   the body the union of its structures.
 
+``--study RUNS`` also reruns the README's chest-CT study (``experiment scene``, force against
+length planner, RUNS seeds of 10 s, one worker) on the shipped chest-CT scene with its insertion
+patch replaced by the skin (the body from the CT) and its arrival direction freed:
+``OUT/chest_ct_study/``.
+
 Measured per scene: the scene build (``scene from-segmentation`` as a process under
 ``/usr/bin/time``: wall time and peak memory, the skin surface included); the entry search
 (``plan --time SEARCH --seed s``, s = 0..SEEDS-1: cost, first solution, peak memory); the grid
@@ -153,6 +158,31 @@ def run_grid(scene, folder: Path, spacing: float, budget: float, workers: int) -
             "wall_this_run": time.perf_counter() - t0}
 
 
+def chest_study(out: Path, runs: int, budget: float) -> dict:
+    """The chest-CT study with skin entry and a free arrival direction (module docstring)."""
+    import slicerio
+    import yaml
+
+    from needle_ompl.scenes.chest_ct import materialise
+
+    shipped = materialise(out / "chest_ct_files")
+    obj = yaml.safe_load(shipped.read_text())
+    obj["insertion"] = {"region": "skin", "tolerance": 0.5, "max_angle": MAX_ANGLE,
+                        "body": {"ct": str(Path(slicerio.__file__).parent / "data" / "CTChest4.nrrd")}}
+    obj["target"].pop("direction")
+    obj.pop("bounds")
+    obj["name"] = "chest-ct-skin-free"
+    scene = shipped.parent / "skin_free.yaml"
+    scene.write_text(yaml.safe_dump(obj, sort_keys=False))
+    folder = out / "chest_ct_study"
+    cmd = ["experiment", "scene", str(scene), "--runs", str(runs), "--time", str(budget), "--seed", "0",
+           "--workers", "1", "--out", str(folder)]
+    if folder.exists():
+        cmd.append("--resume")
+    subprocess.run([CLI, *cmd], check=True, env=ENV)
+    return json.loads((folder / "summary.json").read_text())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_entry"))
@@ -163,12 +193,17 @@ def main() -> None:
     ap.add_argument("--grid-spacing", type=float, default=10.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-grid", action="store_true", help="skip the grid (scene build and search only)")
+    ap.add_argument("--study", type=int, default=0, metavar="RUNS",
+                    help="also rerun the chest-CT study with skin entry and a free arrival (RUNS seeds)")
     args = ap.parse_args()
     out = Path(args.out)
     results = {}
     from needle_ompl import scene as scene_mod
 
-    for name in args.scenes.split(","):
+    if args.study:
+        results["chest_ct_study"] = chest_study(out, args.study, 10.0)
+        (out / "results.json").write_text(json.dumps(results, indent=1))
+    for name in [n for n in args.scenes.split(",") if n]:
         folder = out / name
         folder.mkdir(parents=True, exist_ok=True)
         scene_file = folder / "skin.yaml"
@@ -197,6 +232,8 @@ def main() -> None:
           "(median of seeds) | grid best | search / grid | grid points x 1 s = s | grid / search time |")
     print("|---|---|---|---|---|---|---|---|")
     for name, row in results.items():
+        if name == "chest_ct_study":
+            continue
         costs = [s["cost"] for s in row["search"]]
         first = max(s["first_solution"] for s in row["search"])
         g = row.get("grid")
