@@ -35,7 +35,7 @@ from ..problem import NeedleProblem
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, merged_segments, same_angle
 from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
 from .needle import TrueNeedle, Uncertainty
-from .replanner import CONE, GROW_LIMIT, TARGET_CONE, Prefix, Replanner
+from .replanner import CONE, TARGET_CONE, Prefix, Replanner
 from .sensing import WINDOW, SensorNoise, angle_between, fit_factor, fit_tip, model_sd, read_sensor, trace
 
 STEP = 0.5
@@ -52,18 +52,16 @@ trade accuracy for force (the README's risk-accuracy frontier, ``scripts/bench_r
 LOCAL_GROW_LIMIT = 100
 """Tree extensions of a locally correcting loop's fallback replan (counted, not timed: the same
 seed gives the same run on any machine, whatever its load; about 10 ms); when they find no
-connection, a second search of the replanner's full GROW_LIMIT follows (while FULL_SEARCH_LEFT
-mm or more of the plan remain)."""
+connection the previous plan is kept. A longer search (2000 extensions) after a failed short
+one connected in 7 of 348 cases (the lung phantom, the chest CT, the default scene and three
+sphere scenes, 100 runs each), left CVaR90 and the target error as they were, and took a
+third to a half of the loop's time."""
 CAPS = (1.0, 1.5, 2.5, math.inf)
 """Local correction: bottleneck caps tried in turn, in units of the plan's own bottleneck; each
 piece may bend at most cap / n (n: its load), so corrections move to where n is small."""
 CORRECTION_CLEARANCE = 0.5
 """Share of the needle's clearance a local correction must keep from obstacles (it stays close
 to a plan that kept all of it; the tree replanner keeps all)."""
-FULL_SEARCH_LEFT = 10.0
-"""mm: with less of the plan left, a failed short fallback search is not followed by the full
-one (three sphere risk plans x 100 runs: 0 of 231 such full searches connected, and they took
-40 % of the loop's time; within 10 mm at kappa_max = 0.02/mm the tip moves sideways ~1 mm)."""
 STOP_AHEAD = 1e-3
 """mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
 
@@ -304,12 +302,8 @@ class _Insertion:
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
             return
-        if self.loop.local:  # bounded by extensions alone (reproducible), a short search first
-            full = self._remaining() >= FULL_SEARCH_LEFT
-            found = None
-            limits = (LOCAL_GROW_LIMIT, GROW_LIMIT) if full else (LOCAL_GROW_LIMIT,)
-            for limit in limits:
-                found = found or self.replanner.replan(pe, Re, self.prefix, self.factor, math.inf, limit)
+        if self.loop.local:  # bounded by extensions alone (reproducible)
+            found = self.replanner.replan(pe, Re, self.prefix, self.factor, math.inf, LOCAL_GROW_LIMIT)
         else:
             budget = self.loop.replan_time - (time.perf_counter() - t0)
             found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget)
