@@ -89,9 +89,14 @@ class NeedleProblem:
         self.region = region_of(scene)
         self.radius = scene.needle.tube_radius
         self.threshold = Threshold()
-        self.free_target_direction = scene.target_direction is None
+        self.free_target_direction = (scene.target_direction is None
+                                      or scene.target_max_angle is not None)
+        self.target_cone = (
+            (np.zeros(3), -2.0) if scene.target_max_angle is None
+            else (np.asarray(scene.target_direction, float), math.cos(scene.target_max_angle)))
+        """(axis, cos of the largest angle) of the arrival directions a free target admits."""
         self.target_rotation = frame_from_direction(
-            scene.target - scene.insertion if self.free_target_direction else scene.target_direction)
+            scene.target - scene.insertion if scene.target_direction is None else scene.target_direction)
         self.space = make_state_space(scene.bounds_low, scene.bounds_high)
         self.cspace = make_control_space(self.space, scene.needle.kappa_max, scene.needle.max_length)
         self.si = oc.SpaceInformation(self.space, self.cspace)
@@ -112,10 +117,16 @@ class NeedleProblem:
     def start_rotations(self) -> list[np.ndarray]:
         """Tip frames at the target that OMPL's planners start from: the target pose, or with
         a free target direction :data:`FREE_START_DIRECTIONS` directions spread over the
-        sphere (RG-RRT instead aims its first edge at each sample)."""
+        sphere (those within the target cone, and its axis, when the scene has one; RG-RRT
+        instead aims its first edge at each sample)."""
         if not self.free_target_direction:
             return [self.target_rotation]
-        return [frame_from_direction(d) for d in sphere_directions(FREE_START_DIRECTIONS)]
+        spread = sphere_directions(FREE_START_DIRECTIONS)
+        if self.scene.target_direction is None:
+            return [frame_from_direction(d) for d in spread]
+        axis, cos_max = self.target_cone
+        return [self.target_rotation] + [frame_from_direction(d) for d in spread
+                                         if float(d @ axis) >= cos_max]
 
     def warm(self) -> None:
         """Run every compiled (numba) check a plan uses once, so their code is loaded during

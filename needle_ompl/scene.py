@@ -7,7 +7,8 @@ Scene file (YAML or JSON; ``format: needle-ompl/scene``, version 1, both optiona
                 direction: [dx, dy, dz], max_angle: 0.5,       # optional cone (rad)
                 radius: 15.0}                # optional: a patch (disc) of the body surface
     target:    {position: [x, y, z], direction: [dx, dy, dz]}  # the needle's direction on arrival;
-                                                  # omitted: any direction (a free target pose)
+                                                  # omitted: any direction (a free target pose);
+                                                  # max_angle: any within that angle of it
     obstacles: [{type: sphere, center: [x, y, z], radius: r}, ...]   # or type: segmentation
     tissue:    [{labels: [lung], mu: 0.2, f_c: 40.0}, ...]     # optional, needs a segmentation
     force_model: shear-double          # a preset name, a parameter file, or the parameter object
@@ -92,6 +93,8 @@ class Scene:
     extra: dict[str, Any] = field(default_factory=dict)
     insertion_radius: float = 0.0
     skin: SkinRegion | None = None
+    target_max_angle: float | None = None
+    """With ``target_direction``: the needle may arrive within this angle (rad) of it (a cone)."""
     """Entry anywhere on the admissible skin (:mod:`needle_ompl.skin`); ``insertion`` is then
     its reference point."""
 
@@ -112,7 +115,8 @@ class Scene:
             "needle": dataclasses.asdict(self.needle),
             "insertion": ins,
             "target": {"position": self.target.tolist()} if self.target_direction is None else
-                      {"position": self.target.tolist(), "direction": self.target_direction.tolist()},
+                      {"position": self.target.tolist(), "direction": self.target_direction.tolist(),
+                       **({} if self.target_max_angle is None else {"max_angle": self.target_max_angle})},
             "obstacles": [o.to_dict() for o in self.obstacles],
             "force_model": self.force_model.to_dict(),
             "bounds": {"low": self.bounds_low.tolist(), "high": self.bounds_high.tolist()},
@@ -173,12 +177,18 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     if patch > 0 and ins_angle >= np.pi / 2:
         raise InputError(source, "insertion.max_angle", "must be below pi/2 for a patch")
     tgt = mapping(source, "target", require(source, obj, "target"))
-    no_unknown_keys(source, tgt, {"position", "direction"}, "target.")
+    no_unknown_keys(source, tgt, {"position", "direction", "max_angle"}, "target.")
     target = _position(source, "target.position", require(source, tgt, "position", "target."), base_dir)
     direction = None
     if tgt.get("direction") is not None:
         direction = vector(source, "target.direction", tgt["direction"], nonzero=True)
         direction = direction / np.linalg.norm(direction)
+    target_angle = None
+    if tgt.get("max_angle") is not None:
+        if direction is None:
+            raise InputError(source, "target.max_angle", "needs target.direction (the cone's axis)")
+        target_angle = number(source, "target.max_angle", tgt["max_angle"], minimum=0.0, strict=True,
+                              maximum=np.pi)
     raw_obs = obj.get("obstacles", [])
     if raw_obs is None:
         raw_obs = []
@@ -220,7 +230,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
     scene = Scene(needle, insertion, target, direction, obstacles, model,
                   low, high, tol, ins_dir, ins_angle, str(obj.get("name", Path(source).stem)), source,
-                  extra, patch, skin)
+                  extra, patch, skin, target_angle)
     check_feasible(scene)
     return scene
 

@@ -11,7 +11,8 @@ edge whose cost-to-come would exceed the current threshold c_max is pruned (node
 are never extended). After ``iteration_limit`` iterations without a solution the tree restarts
 from the root with the limit raised by 5 %.
 
-With a free target direction, node 0 stands for the target in any direction: when it is the
+With a free target direction, node 0 stands for the target in any direction (or any within the
+scene's target cone): when it is the
 nearest node of a sample, a root aimed along the straight line from the sample is planted and
 the tree grows from it (so the last piece of a plan may arrive from anywhere); every goal
 sample on a patch or the skin is first tried as a straight needle from the target (no shaft
@@ -79,7 +80,7 @@ class RGRRT(ob.Planner):
         q = t.pos[0] - t.rot[0][:, 2]
         nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, prob.threshold.value,
                           prob.scene.needle.kappa_max, prob.scene.needle.max_length,
-                          prob.free_target_direction)
+                          prob.free_target_direction, *prob.target_cone)
         backward_arc(t.pos[0], t.rot[0], 0.0, 0.0, 1e-3)
 
     def clear(self) -> None:
@@ -154,6 +155,7 @@ class RGRRT(ob.Planner):
         consts = (kmax, P.F_p_rot, P.F_p_norot, P.mu_rot, P.mu_norot, P.f_c, P.is_single)
         step, bias = self.step, self.goal_bias
         free_root = prob.free_target_direction
+        cone = prob.target_cone
         while True:
             threshold = prob.threshold.value
             for _ in range(256):
@@ -172,7 +174,7 @@ class RGRRT(ob.Planner):
                         return self._solution(j)
                 t = self.tree
                 i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, t.key, t.depth, t.n, threshold,
-                                                     kmax, max_len, free_root)
+                                                     kmax, max_len, free_root, *cone)
                 if i < 0:
                     continue
                 if free_root and i == 0:
@@ -212,6 +214,9 @@ class RGRRT(ob.Planner):
         target = prob.scene.target
         L = float(np.linalg.norm(target - q))
         if not 0.0 < L <= prob.scene.needle.max_length:
+            return -1
+        axis, cos_max = prob.target_cone
+        if float(axis @ (target - q)) < cos_max * L:
             return -1
         R = frame_from_direction(target - q)
         if not prob.entry_ok(target, R, 0.0, 0.0, L):

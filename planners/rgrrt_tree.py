@@ -67,14 +67,17 @@ class Tree:
 
 
 @numba.njit(cache=True)
-def nearest_reachable(q, pos, rot, key, depth, n, key_max, kappa_max, depth_max, free_root):
+def nearest_reachable(q, pos, rot, key, depth, n, key_max, kappa_max, depth_max, free_root, cone_axis,
+                      cone_cos):
     """The node from which one backward arc with kappa <= kappa_max ends at q, shortest first.
 
     Node i is a candidate if key[i] <= key_max and depth[i] + arc length <= depth_max. In node
     coordinates (x, y, z) of q (z along the insertion direction), a backward arc needs z < 0;
     with r = hypot(x, y) and d^2 = r^2 + z^2 it has kappa = 2 r / d^2 and length
     d^2 atan2(r, -z) / r. Nodes farther (in a straight line) than the best length are skipped.
-    With ``free_root``, node 0 reaches q by the straight line (kappa 0, length |q - pos[0]|).
+    With ``free_root``, node 0 reaches q by the straight line (kappa 0, length |q - pos[0]|)
+    if its direction (pos[0] - q) / |q - pos[0]| makes at least ``cone_cos`` with ``cone_axis``
+    (a cone of arrival directions; ``cone_cos`` -2 admits every direction).
     Returns (index or -1, kappa, phi, length).
     """
     best = math.inf
@@ -88,7 +91,9 @@ def nearest_reachable(q, pos, rot, key, depth, n, key_max, kappa_max, depth_max,
         dy = q[1] - pos[0, 1]
         dz = q[2] - pos[0, 2]
         length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if length > 0.0 and length <= depth_max:
+        along = -(dx * cone_axis[0] + dy * cone_axis[1] + dz * cone_axis[2])
+        inside = length > 0.0 and along >= cone_cos * length
+        if inside and length <= depth_max:
             best = length
             bi = 0
     for i in range(first, n):

@@ -12,13 +12,15 @@ from needle_ompl.geometry import arc_apply, arc_to_point
 from needle_ompl.planners.rgrrt_tree import Tree, nearest_reachable
 
 
-def brute_force(tree: Tree, q, key_max, kappa_max, depth_max, free_root=False):
+def brute_force(tree: Tree, q, key_max, kappa_max, depth_max, free_root=False, cone=None):
     """Shortest admissible backward arc from any node to q, node by node; with ``free_root``
-    node 0 (a target with any direction) reaches q along the straight line."""
+    node 0 (a target with any direction, or any within ``cone`` = (axis, max angle)) reaches q
+    along the straight line."""
     best = (-1, 0.0, 0.0, math.inf)
     if free_root:
         d = float(np.linalg.norm(q - tree.pos[0]))
-        if d <= depth_max:
+        u = (tree.pos[0] - q) / d
+        if d <= depth_max and (cone is None or math.acos(np.clip(u @ cone[0], -1, 1)) <= cone[1]):
             best = (0, 0.0, 0.0, d)
     for i in range(1 if free_root else 0, tree.n):
         if tree.key[i] > key_max:
@@ -29,8 +31,9 @@ def brute_force(tree: Tree, q, key_max, kappa_max, depth_max, free_root=False):
     return best
 
 
-@pytest.mark.parametrize("free_root", [False, True])
-def test_nearest_reachable_matches_brute_force_on_random_trees(free_root):
+@pytest.mark.parametrize("free_root, cone", [(False, None), (True, None),
+                                             (True, (np.array([0.6, 0.0, 0.8]), 0.5))])
+def test_nearest_reachable_matches_brute_force_on_random_trees(free_root, cone):
     rng = np.random.default_rng(3)
     low, high = np.array([-40.0, -40.0, -5.0]), np.array([40.0, 40.0, 135.0])
     found = 0
@@ -46,8 +49,9 @@ def test_nearest_reachable_matches_brute_force_on_random_trees(free_root):
             q = rng.uniform(low - 10, high + 10)
             key_max = float(rng.uniform(2, 12))
             a = nearest_reachable(q, tree.pos, tree.rot, tree.key, tree.depth, tree.n, key_max, 0.02, 200.0,
-                                  free_root)
-            b = brute_force(tree, q, key_max, 0.02, 200.0, free_root)
+                                  free_root, *((np.zeros(3), -2.0) if cone is None
+                                               else (cone[0], math.cos(cone[1]))))
+            b = brute_force(tree, q, key_max, 0.02, 200.0, free_root, cone)
             assert a[0] == b[0], (trial, q)
             if a[0] >= 0:
                 found += 1

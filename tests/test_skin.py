@@ -250,3 +250,31 @@ def test_alternatives_need_a_skin_scene(tmp_path):
     r = cli("plan", default, "--time", "0.2", "--alternatives", "2", "--out", tmp_path / "p.json")
     assert r.returncode == 2 and "--alternatives" in r.stderr
     assert not (tmp_path / "p.json").exists()
+
+
+def test_a_target_cone_bounds_the_arrival_direction(folder, tmp_path):
+    """--target-direction with --target-max-angle: the plan's last tangent lies within the cone
+    (its points, independently), and a cone wide enough admits the straight needle."""
+    out = tmp_path / "s.yaml"
+    axis = np.array([1.0, 0.0, 1.0]) / math.sqrt(2.0)
+    r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
+            ",".join(map(str, TARGET)), "--target-direction", "1,0,1", "--target-max-angle", "0.3",
+            "--entry", "skin", "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert yaml.safe_load(out.read_text())["target"]["max_angle"] == 0.3
+    r = cli("plan", out, "--time", "1", "--out", tmp_path / "p.json")
+    assert r.returncode == 0, r.stderr
+    plan = json.loads((tmp_path / "p.json").read_text())
+    points = np.array(plan["points"])
+    tangent = points[-1] - points[-2]
+    angle = math.acos(float(tangent @ axis) / np.linalg.norm(tangent))
+    assert angle <= 0.3 + 0.01  # the last 0.5 mm chord of an arc of kappa <= 0.02/mm
+    bent = json.loads((tmp_path / "p.json").read_text())["max_force"]
+    r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
+            ",".join(map(str, TARGET)), "--target-direction", "1,0,1", "--target-max-angle", "3.1",
+            "--entry", "skin", "--out", tmp_path / "wide.yaml")
+    assert r.returncode == 0, r.stderr
+    r = cli("plan", tmp_path / "wide.yaml", "--time", "1", "--out", tmp_path / "w.json")
+    assert r.returncode == 0, r.stderr
+    wide = json.loads((tmp_path / "w.json").read_text())["max_force"]
+    assert wide == pytest.approx(0.0, abs=1e-9) and bent > 0.0

@@ -78,6 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        "only two points in that order (instead of --insertion and --target)")
     fs.add_argument("--target-direction", metavar="DX,DY,DZ",
                     help="needle direction on arrival (default: free, any direction)")
+    fs.add_argument("--target-max-angle", type=float, metavar="RAD",
+                    help="with --target-direction: arrive within this angle of it (a cone)")
     fs.add_argument("--needle-from", metavar="SCENE.yaml", help="take needle and force model from this scene")
     fs.add_argument("--max-length", type=float, metavar="MM", help="longest insertion (default: needle's)")
     fs.add_argument("--representation", default="distance_field", choices=("distance_field", "mesh"))
@@ -229,6 +231,11 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
         target = given_target[0]
     direction = None if args.target_direction is None else _numbers("--target-direction",
                                                                      args.target_direction, 3)
+    if args.target_max_angle is not None:
+        if direction is None:
+            raise InputError("--target-max-angle", "", "needs --target-direction (the cone's axis)")
+        if not 0.0 < args.target_max_angle <= np.pi:
+            raise InputError("--target-max-angle", "", f"must lie in (0, pi], got {args.target_max_angle}")
     low, high = seg.bounds()
     _inside("--points" if args.points else "--insertion", given_insertion, low, high)
     _inside("--points" if args.points else "--target", given_target, low, high)
@@ -243,6 +250,8 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
         "target": {"position": target.tolist(), **({} if direction is None else {"direction": direction})},
         "obstacles": [entry],
     }
+    if args.target_max_angle is not None:
+        obj["target"]["max_angle"] = args.target_max_angle
     if skin:
         obj["insertion"] = _skin_insertion(args, seg, image, insertion, out)
         entry["labels"] = obstacles + [n for n in _excluded(args, seg) if n not in obstacles]

@@ -40,6 +40,8 @@ from .arcs import Arc, arc_apply, bend_direction, same_angle
 from .connect import PrefixEnvelope, connections, with_prefix
 from .sensing import trace
 
+NO_CONE = np.zeros(3)
+"""Cone axis of a nearest-node query without a free root (unused)."""
 CONE = 0.01
 """rad: largest angle between arc 2's end tangent and the tangent of the node it joins."""
 TARGET_CONE = 0.05
@@ -108,7 +110,7 @@ class Replanner:
         self.kappa_max = s.needle.kappa_max
         self.max_length = s.needle.max_length
         self.reach = self.kappa_max
-        self.free_node = 0 if problem.free_target_direction else -1
+        self.free_node = 0 if s.target_direction is None else -1  # a cone: the plan's own arrival
         self.cone_cos = math.cos(CONE)
         self.target_cone_cos = math.cos(TARGET_CONE)
         last = _INITIAL[0] if _INITIAL else None
@@ -299,7 +301,7 @@ class Replanner:
         ell = self.rng.uniform(2.0, max(2.0, min(40.0, depth_left)))
         q, _ = arc_apply(p, R, self.rng.uniform(0.0, reach), self.rng.uniform(-math.pi, math.pi), ell)
         i, kappa, phi, L = nearest_reachable(q, t.pos, t.rot, self.grow_key, t.depth, t.n,
-                                             min(key_max, 1e300), reach, depth_left, False)
+                                             min(key_max, 1e300), reach, depth_left, False, NO_CONE, -2.0)
         if i < 0:
             return -1
         ell = min(L, GROW_STEP)
