@@ -197,7 +197,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     obstacles = tuple(parse_obstacle(source, f"obstacles[{i}]", o, base_dir)
                       for i, o in enumerate(raw_obs))
     model = _force_model(source, obj.get("force_model", params_mod.DEFAULT_PRESET), needle, base_dir)
-    body = None if skin_spec is None else open_body(skin_spec, source)
+    body = None if skin_spec is None else open_body(skin_spec, source, obstacles)
     if "bounds" in obj:
         b = mapping(source, "bounds", obj["bounds"])
         no_unknown_keys(source, b, {"low", "high"}, "bounds.")

@@ -83,9 +83,10 @@ class BodySource:
         return {"image": self.image, **({"structure": self.structure} if self.structure is not None
                                          else {"structures": "all"})}
 
-    def mask(self, source: str) -> tuple[np.ndarray, np.ndarray]:
-        """(body mask, affine)."""
-        from .anatomy.body import BODY_HU, ct_body, fill_axial
+    def mask(self, source: str, obstacles=()) -> tuple[np.ndarray, np.ndarray]:
+        """(body mask, affine); a segmentation an obstacle of ``obstacles`` has opened already
+        is read through it."""
+        from .anatomy.body import BODY_HU, coarsen, ct_body, fill_axial
         from .anatomy.catalogue import open_segmentation
         from .anatomy.field_cache import FieldCache
 
@@ -94,10 +95,18 @@ class BodySource:
         path = self.resolved(str(self.image))
         if not path.exists():
             raise InputError(source, "insertion.body.image", f"no such file {path}")
-        seg = open_segmentation(path, None, FieldCache(path.parent))
-        structures = (seg.structures if self.structure is None
-                      else seg.find([self.structure], source, "insertion.body.structure"))
-        return fill_axial(seg.mask(list(structures)), seg.affine), seg.affine
+        seg = next((ob.segmentation for ob in obstacles if getattr(ob, "path", None) is not None
+                    and Path(ob.path).resolve() == path.resolve()), None)
+        if seg is None:
+            seg = open_segmentation(path, None, FieldCache(path.parent))
+        if self.structure is None:  # every structure: every labelled voxel of every layer
+            mask = np.zeros(seg.shape, bool)
+            for layer in sorted({s.layer for s in seg.structures}):
+                mask |= np.asarray(seg.layer(layer, None)) != 0
+        else:
+            mask = seg.mask(seg.find([self.structure], source, "insertion.body.structure"))
+        mask, affine = coarsen(mask, seg.affine)
+        return fill_axial(mask, affine), affine
 
 
 class SkinRegion:
@@ -243,11 +252,12 @@ def skin_points(body: np.ndarray, affine: np.ndarray, depth: DistanceFieldWorld
     return x[ok], g[ok] / norm[ok, None]
 
 
-def open_body(spec: SkinSpec, source: str) -> tuple[np.ndarray, np.ndarray, DistanceFieldWorld]:
-    """(body mask, its affine, its depth field) of ``spec``."""
+def open_body(spec: SkinSpec, source: str, obstacles=()) -> tuple[np.ndarray, np.ndarray, DistanceFieldWorld]:
+    """(body mask, its affine, its depth field) of ``spec`` (``obstacles``: the scene's, whose
+    segmentations it reuses)."""
     from .anatomy.body import depth_field
 
-    body, affine = spec.body.mask(source)
+    body, affine = spec.body.mask(source, obstacles)
     return body, affine, depth_field(body, affine, source)
 
 

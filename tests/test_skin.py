@@ -278,3 +278,25 @@ def test_a_target_cone_bounds_the_arrival_direction(folder, tmp_path):
     assert r.returncode == 0, r.stderr
     wide = json.loads((tmp_path / "w.json").read_text())["max_force"]
     assert wide == pytest.approx(0.0, abs=1e-9) and bent > 0.0
+
+
+def test_a_fine_body_is_coarsened_and_keeps_its_surface():
+    """A ball of radius 20 mm on 0.5 mm voxels becomes 1.5 mm blocks whose depth field's zero
+    level stays within half a block of the analytic sphere, and whose centres map right."""
+    from needle_ompl.anatomy.body import coarsen
+
+    n = 100
+    idx = np.indices((n, n, n)).reshape(3, -1).T * 0.5 - 25.0
+    fine = (np.linalg.norm(idx, axis=1) <= 20.0).reshape(n, n, n)
+    A = np.diag([0.5, 0.5, 0.5, 1.0])
+    A[:3, 3] = -25.0
+    mask, B = coarsen(fine, A)
+    assert mask.shape == (34, 34, 34) and np.allclose(np.linalg.norm(B[:3, :3], axis=0), 1.5)
+    assert np.allclose(B[:3, 3], -25.0 + 0.5)  # the first block's centre: its voxels' mean
+    depth = depth_field(mask, B, "ball")
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        t = depth.ray_exit(np.zeros(3), d, 100.0)
+        assert abs(t - 20.0) <= 0.75 + 0.25  # half a block, and the field's own face offset

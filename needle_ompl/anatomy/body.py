@@ -10,7 +10,8 @@ Three sources, as a scene's ``insertion: {region: skin, body: ...}`` names them
   :data:`BODY_HU`), their largest 26-connected component (the patient, not the table or
   the sheets).
 
-Each mask then has its holes filled in every axial slice (the slices along the array axis
+Each mask is coarsened to voxels of about :data:`BODY_VOXEL` where its grid is finer, then has
+its holes filled in every axial slice (the slices along the array axis
 closest to the world's S axis): the lungs, airways and bowel gas are inside the body in an
 axial slice although the trachea connects them to the outside in 3-D. The mask is padded with
 one free voxel each side, so that a body touching the image's border still has a closed skin
@@ -28,6 +29,11 @@ import numpy as np
 from ..errors import InputError
 from .distance_field import DistanceFieldWorld
 
+BODY_VOXEL = 1.5
+"""mm: a body mask on a finer grid is coarsened (majority of each block of voxels) to voxels of
+at least this size before its holes are filled and its depth computed: the skin needs no finer
+grid (its surface moves by at most half a coarse voxel) and a CT-sized grid of 0.7 mm voxels
+would cost seconds and gigabytes."""
 BODY_HU = -300.0
 """HU above which a CT voxel is body (fat is about -100 HU, aerated lung -900..-500 HU: the
 lungs are filled in as holes)."""
@@ -40,14 +46,31 @@ def axial_axis(affine: np.ndarray) -> int:
 
 
 def fill_axial(mask: np.ndarray, affine: np.ndarray) -> np.ndarray:
-    """``mask`` with the holes of every axial slice filled."""
+    """``mask`` with the holes of every axial slice filled: the background components of each
+    slice (4-connected in the slice) that do not touch the slice's border, found in one
+    labelling of the whole volume with in-slice connectivity only."""
     from scipy import ndimage
 
     axis = axial_axis(affine)
-    out = np.moveaxis(np.array(mask, bool), axis, 0)
-    for k in range(out.shape[0]):
-        out[k] = ndimage.binary_fill_holes(out[k])
-    return np.moveaxis(out, 0, axis)
+    structure = np.zeros((3, 3, 3), bool)
+    centre = [slice(None)] * 3
+    centre[axis] = slice(1, 2)
+    structure[tuple(centre)] = ndimage.generate_binary_structure(3, 1)[tuple(centre)]
+    mask = np.asarray(mask, bool)
+    labels, count = ndimage.label(~mask, structure=structure)
+    border = np.zeros(mask.shape, bool)
+    for a in range(3):
+        if a == axis:
+            continue
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[a], hi[a] = slice(0, 1), slice(-1, None)
+        border[tuple(lo)] = True
+        border[tuple(hi)] = True
+    hole = np.ones(count + 1, bool)
+    hole[0] = False
+    hole[labels[border]] = False
+    return mask | hole[labels]
 
 
 def largest_component(mask: np.ndarray) -> np.ndarray:
@@ -67,10 +90,31 @@ def ct_body(ct: str | Path, threshold: float = BODY_HU) -> tuple[np.ndarray, np.
     from .vessels import read_ct
 
     hu, affine = read_ct(ct)
-    body = largest_component(hu > threshold)
+    body, affine = coarsen(hu > threshold, affine)
+    body = largest_component(body)
     if not body.any():
         raise InputError(str(ct), "", f"no voxel above {threshold:g} HU: no body found")
     return fill_axial(body, affine), affine
+
+
+def coarsen(mask: np.ndarray, affine: np.ndarray, voxel: float = BODY_VOXEL) -> tuple[np.ndarray, np.ndarray]:
+    """``mask`` on a grid of blocks of f_a = max(1, floor(voxel / spacing_a)) voxels per axis
+    (a block is in the mask when most of its voxels are) and that grid's affine (a block's
+    centre is the mean of its voxels' centres)."""
+    A = np.asarray(affine, float)
+    spacing = np.linalg.norm(A[:3, :3], axis=0)
+    f = np.maximum(1, np.floor(voxel / spacing + 1e-9)).astype(int)
+    if np.all(f == 1):
+        return np.asarray(mask, bool), A
+    shape = -(-np.array(mask.shape) // f) * f
+    padded = np.zeros(tuple(shape), np.uint8)
+    padded[: mask.shape[0], : mask.shape[1], : mask.shape[2]] = mask
+    blocks = padded.reshape(shape[0] // f[0], f[0], shape[1] // f[1], f[1], shape[2] // f[2], f[2])
+    counts = blocks.sum(axis=(1, 3, 5), dtype=np.int32)
+    out = np.array(A)
+    out[:3, :3] = A[:3, :3] * f
+    out[:3, 3] = A[:3, 3] + A[:3, :3] @ ((f - 1) / 2.0)
+    return 2 * counts > int(np.prod(f)), out
 
 
 def depth_field(body: np.ndarray, affine: np.ndarray, source: str) -> DistanceFieldWorld:
