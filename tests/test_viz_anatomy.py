@@ -349,6 +349,21 @@ def test_read_image_errors_name_the_option(tmp_path):
         image_planes.orthogonal_planes(img, np.array([1e4, 0.0, 0.0]))
 
 
+@pytest.mark.parametrize("step", [1, 2, 3, 4])
+def test_display_surfaces_are_closed_at_coarse_steps(step):
+    import trimesh
+
+    from needle_ompl.anatomy.surface import surface_mesh
+
+    centres = np.indices((40, 41, 37)).transpose(1, 2, 3, 0) - [19.5, 20.0, 18.0]
+    ball = np.linalg.norm(centres, axis=-1) <= 15.0  # touching no border; odd and even extents
+    verts, faces = surface_mesh(ball, np.diag([1.5, 1.5, 2.5, 1.0]), step)
+    mesh = trimesh.Trimesh(verts, faces)
+    assert mesh.is_watertight and mesh.volume > 0
+    radius = np.linalg.norm((verts - [19.5 * 1.5, 20.0 * 1.5, 18.0 * 2.5]) / [1.5, 1.5, 2.5], axis=1)
+    assert np.all(np.abs(radius - 15.0) <= step + 0.5)  # voxels: on the ball, within a drawn cell
+
+
 def test_structure_node_names_are_safe_and_unique():
     assert meshcat_anatomy.structure_node_names(["a/b", "lung", "lung", " ", "lung"]) == [
         "a-b", "lung", "lung (2)", "structure", "lung (3)"]
