@@ -5,7 +5,8 @@ Both the live viewer (``needle-ompl view --no-browser``, a subprocess) and the s
 scene's sentinel, check the objects in the viewer's scene tree, and check in the screenshot
 that the needle is there and coloured (the pixels that change when the tubes are hidden are
 saturated and span several hues of the colormap), that the f_perp / n button recolours it and
-that the insertion animation shows a partial needle.
+that the insertion animation shows a partial needle; a skin-entry scene's page shows its skin
+and a disc where each alternative enters.
 """
 
 from __future__ import annotations
@@ -215,3 +216,43 @@ def test_static_html_works_from_file_without_a_server(page, static_html, tmp_pat
     page.goto(static_html.as_uri())
     check_viewer(page, tmp_path)
     assert requests and all(u.startswith(("file:", "data:", "blob:")) for u in requests), requests
+
+
+def test_a_skin_scene_shows_its_skin_and_where_each_alternative_enters(page, tmp_path):
+    """test_skin's synthetic body entered within 50 mm of a mark, two alternatives: the skin
+    (translucent, seen: hiding it changes the picture), a disc per entry, no insertion ball."""
+    import nibabel as nib
+    from test_skin import TARGET, affine, masks
+
+    from needle_ompl.alternatives import alternatives
+
+    folder = tmp_path / "segmentations"
+    folder.mkdir()
+    for name, m in masks().items():
+        nib.save(nib.Nifti1Image(m.astype(np.uint8), affine()), str(folder / f"{name}.nii.gz"))
+    from needle_ompl.cli import main
+    from needle_ompl.viz import colours, meshcat_scene, static
+
+    scene_file = tmp_path / "skin.yaml"
+    assert main(["scene", "from-segmentation", str(folder), "--obstacle-labels", "aorta", "--target",
+                 ",".join(map(str, TARGET)), "--target-direction", "1,0,1", "--entry", "skin",
+                 "--insertion=-80,0,-30", "--entry-within", "50", "--out", str(scene_file)]) == 0
+    scene = scene_mod.load(scene_file)
+    found = alternatives(scene, 2, 25.0, lambda sc: planning.plan(sc, "force", "rgrrt", 0.4, seed=1))
+    views = colours.plan_views([(planning.plan_to_dict(r), f"p{i}.json") for i, r in enumerate(found)])
+    html = tmp_path / "skin.html"
+    static.write_html(html, views, scene, options=meshcat_scene.ViewOptions(frames=0))
+    page.goto(html.as_uri())
+    browser.wait_for_scene(page, timeout=90)
+    tree = browser.scene_objects(page)
+    for part in ("surface", "entry_area"):
+        skin = tree[f"/meshcat/skin/{part}/<object>"]
+        assert skin["type"] == "Mesh" and skin["transparent"] and skin["visible"]
+    entries = [p for p in tree if p.startswith("/meshcat/entries/") and p.endswith("/<object>")]
+    assert len(entries) == len(found) == 2 and all(tree[p]["type"] == "Mesh" for p in entries)
+    assert "/meshcat/markers/insertion/<object>" not in tree
+    shot = browser.screenshot(page, tmp_path / "skin.png")
+    page.evaluate("() => { viewer.scene_tree.find(['meshcat', 'skin']).object.visible = false; }")
+    browser.redraw(page)
+    assert changed_pixels(browser.screenshot(page), shot) > 2000  # the skin is seen
+    assert page.errors == []

@@ -1,5 +1,7 @@
 """The viewer on real anatomy: structures in their colours, the legend, the camera on the
-needle's corridor and CT slices through the target (slicerio's chest CT and segmentation)."""
+needle's corridor and CT slices through the target, cropped to it (slicerio's chest CT and
+segmentation); a skin-entry scene's body surface and its ranked alternatives (test_skin's
+TotalSegmentator-style synthetic body)."""
 
 from __future__ import annotations
 
@@ -15,10 +17,20 @@ import umsgpack
 
 from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.alternatives import alternatives
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.reading import read_segmentation
 from needle_ompl.errors import InputError
-from needle_ompl.viz import anatomy_colours, colours, image_planes, meshcat_anatomy, meshcat_scene, static
+from needle_ompl.viz import (
+    anatomy_colours,
+    colours,
+    image_planes,
+    meshcat_anatomy,
+    meshcat_obstacles,
+    meshcat_scene,
+    meshcat_skin,
+    static,
+)
 
 DATA = Path(slicerio.__file__).parent / "data"
 SEG = DATA / "Segmentation.seg.nrrd"
@@ -63,6 +75,19 @@ def wide_chest(tmp_path_factory) -> scene_mod.Scene:
 
 def unpack(node) -> dict:
     return umsgpack.unpackb(node.object)["object"]
+
+
+def world_positions(node) -> np.ndarray:
+    """The vertices (mm) of the mesh drawn at ``node``: its geometry plus the node's offset."""
+    attrs = unpack(node)["geometries"][0]["data"]["attributes"]
+    local = np.frombuffer(attrs["position"]["array"].data, np.float32).reshape(-1, 3)
+    offset = np.reshape(umsgpack.unpackb(node.transform)["matrix"], (4, 4)).T[:3, 3]
+    return (local + offset) / meshcat_scene.MM
+
+
+def properties(node) -> dict[str, object]:
+    """The node's set_property values (last one wins)."""
+    return {(d := umsgpack.unpackb(p))["property"]: d["value"] for p in node.properties}
 
 
 def rgb255(colour) -> tuple[int, int, int]:
@@ -250,12 +275,13 @@ def test_ct_planes_pass_through_the_target_with_the_image_orientation(chest):
 
     options = meshcat_scene.ViewOptions(frames=0, planes=tuple(planes))
     window, built = static.record([], scene, options=options)
-    for p in planes:
+    assert [p.name for p in built.planes] == [p.name for p in planes]
+    for p in built.planes:  # as drawn: cropped (test_ct_slices_are_cropped_to_the_framed_box)
         assert f"/meshcat/image/{p.name}" in built.paths
-        obj = unpack(window.tree["meshcat"]["image"][p.name])
+        node = window.tree["meshcat"]["image"][p.name]
+        obj = unpack(node)
         attrs = obj["geometries"][0]["data"]["attributes"]
-        pos = np.frombuffer(attrs["position"]["array"].data, np.float32).reshape(-1, 3) / meshcat_scene.MM
-        np.testing.assert_allclose(pos, p.corners, atol=1e-3)
+        np.testing.assert_allclose(world_positions(node), p.corners, atol=1e-3)
         uv = np.frombuffer(attrs["uv"]["array"].data, np.float32).reshape(-1, 2)
         np.testing.assert_array_equal(uv, [[0, 1], [0, 0], [1, 1], [1, 0]])  # pixel (0, 0) at corner 0
         assert obj["textures"] and obj["images"][0]["url"].startswith("data:image/png;base64,")
@@ -292,9 +318,11 @@ def test_view_with_image_writes_the_planes(chest, tmp_path, capsys):
     stdout, err = capsys.readouterr()
     assert code == 0, err
     assert stdout.splitlines()[-1].startswith(f"wrote {out}")
-    planes = image_planes.orthogonal_planes(image_planes.read_image(CT), scene_mod.load(scene_path).target,
-                                            (-1000.0, 400.0))
-    pngs = sum(len(image_planes.plane_png(p)) for p in planes)  # data URLs in base64 commands: ~16/9 of it
+    scene = scene_mod.load(scene_path)
+    planes = image_planes.orthogonal_planes(image_planes.read_image(CT), scene.target, (-1000.0, 400.0))
+    views = colours.plan_views([(json.loads(plan_path.read_text()), str(plan_path))], spacing=1.0)
+    _, built = static.record(views, scene, options=meshcat_scene.ViewOptions(frames=0, planes=tuple(planes)))
+    pngs = sum(len(image_planes.plane_png(p)) for p in built.planes)  # base64 commands: ~16/9 of it
     assert out.stat().st_size - plain.stat().st_size > 1.5 * pngs
 
 
@@ -385,7 +413,7 @@ def test_a_drawer_names_its_structures_in_the_legend_up_to_a_limit():
     try:
         _, built = static.record([], scene, options=meshcat_scene.ViewOptions(frames=0))
     finally:
-        meshcat_scene._DRAWERS.pop(Organs)
+        meshcat_obstacles._DRAWERS.pop(Organs)
     assert list(built.structures) == rows
     assert len(rows) > meshcat_scene.LEGEND_STRUCTURES
 
@@ -395,3 +423,187 @@ def test_image_window_needs_an_image(chest, tmp_path, capsys):
     code = cli("view", str(chest[1]), "--html", str(tmp_path / "v.html"), "--image-window", "0,1")
     _, err = capsys.readouterr()
     assert code == 2 and "--image-window" in err and "needs --image" in err
+
+
+def test_ct_slices_are_cropped_to_the_framed_box(chest):
+    """Each slice keeps the pixels whose index range covers the framed box grown by the image
+    margin (computed here in the image's index space), the axial one alone visible at first."""
+    scene_path, plan_path = chest
+    scene = scene_mod.load(scene_path)
+    img = image_planes.read_image(CT)
+    full = {p.name: p for p in image_planes.orthogonal_planes(img, scene.target)}
+    views = colours.plan_views([(json.loads(plan_path.read_text()), str(plan_path))], spacing=1.0)
+    options = meshcat_scene.ViewOptions(frames=0, planes=tuple(full.values()))
+    window, built = static.record(views, scene, options=options)
+    lo, hi = built.box
+    margin = options.image_margin
+    box = np.array(np.meshgrid(*zip(lo - margin, hi + margin, strict=True))).reshape(3, -1).T  # 8 corners
+    inv = np.linalg.inv(img.affine)
+    box_idx = box @ inv[:3, :3].T + inv[:3, 3]
+    shape = np.array(img.data.shape)
+    for p in built.planes:
+        a, b = (k for k in range(3) if k != p.axis)
+        start = np.clip(np.floor(box_idx.min(axis=0) + 0.5), 0, shape - 1).astype(int)
+        stop = np.clip(np.ceil(box_idx.max(axis=0) + 0.5), start + 1, shape).astype(int)
+        idx = p.corners @ inv[:3, :3].T + inv[:3, 3]
+        np.testing.assert_allclose(idx[:, p.axis], full[p.name].index, atol=1e-6)
+        np.testing.assert_allclose(idx[:, a], [start[a] - 0.5, stop[a] - 0.5] * 2, atol=1e-6)
+        np.testing.assert_allclose(idx[:, b], [start[b] - 0.5] * 2 + [stop[b] - 0.5] * 2, atol=1e-6)
+        np.testing.assert_array_equal(p.pixels, full[p.name].pixels[start[a]:stop[a], start[b]:stop[b]])
+        assert p.pixels.size < 0.5 * full[p.name].pixels.size  # a window, not the whole slice
+        node = window.tree["meshcat"]["image"][p.name]
+        np.testing.assert_allclose(world_positions(node), p.corners, atol=1e-3)
+        material = unpack(node)["materials"][0]
+        assert material["transparent"] and material["opacity"] == options.image_opacity < 1
+        assert properties(node).get("visible", True) is (p.name == "axial")
+
+
+def test_cropping_an_oblique_slice_keeps_what_the_box_covers(tmp_path):
+    c, s = np.cos(0.4), np.sin(0.4)
+    affine = np.eye(4)
+    affine[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag([0.8, -1.2, 2.5])
+    data = np.random.default_rng(0).normal(40, 30, (20, 16, 12)).astype(np.float32)
+    im = image_planes.Image(data, affine)
+    point = (affine @ [7.2, 3.9, 8.4, 1.0])[:3]
+    for plane in image_planes.orthogonal_planes(im, point):
+        cut = image_planes.crop_plane(plane, point - 3.0, point + 3.0)
+        rows, cols = cut.pixels.shape
+        assert 0 < rows < plane.pixels.shape[0] and 0 < cols < plane.pixels.shape[1]
+        # the cut's corners lie on the slice's pixel grid and its pixels are that block
+        e0, e1 = plane.corners[1] - plane.corners[0], plane.corners[2] - plane.corners[0]
+        uv = np.linalg.lstsq(np.column_stack([e0, e1]), (cut.corners - plane.corners[0]).T, rcond=None)[0]
+        r, k = np.rint(uv[0] * plane.pixels.shape[0]), np.rint(uv[1] * plane.pixels.shape[1])
+        np.testing.assert_allclose(uv[0] * plane.pixels.shape[0], r, atol=1e-6)
+        np.testing.assert_array_equal(cut.pixels, plane.pixels[int(r[0]):int(r[1]), int(k[0]):int(k[2])])
+        # the box around the point, seen along the normal, lies within the cut (one pixel at most
+        # beyond it is kept); the point itself projects inside
+        box = np.array([[x, y, z] for x in (-3, 3) for y in (-3, 3) for z in (-3, 3)], float) + point
+        f0, f1 = cut.corners[1] - cut.corners[0], cut.corners[2] - cut.corners[0]
+        w = np.linalg.lstsq(np.column_stack([f0, f1]), (box - cut.corners[0]).T, rcond=None)[0]
+        assert np.all(w >= -1e-9) and np.all(w <= 1 + 1e-9)
+        assert np.all(w.min(axis=1) * [rows, cols] < 1) and np.all((1 - w.max(axis=1)) * [rows, cols] < 1)
+
+
+# --------------------------------------------------------------------------------------------
+# Skin entry: the body surface, the entries, the alternatives ranked
+
+SKIN_MARK = np.array([-80.0, 0.0, -30.0])
+"""On the synthetic body's left side: entry within 50 mm of it."""
+
+
+@pytest.fixture(scope="module")
+def skin_scene(tmp_path_factory) -> tuple[scene_mod.Scene, list[dict]]:
+    """test_skin's TotalSegmentator-style folder (a body mask, a lung, a rib under the skin, an
+    aorta) as a skin-entry scene with entry within 50 mm of a mark, and three alternatives."""
+    import nibabel as nib
+    from test_skin import TARGET, affine, masks
+
+    folder = tmp_path_factory.mktemp("totalseg") / "segmentations"
+    folder.mkdir()
+    for name, m in masks().items():
+        nib.save(nib.Nifti1Image(m.astype(np.uint8), affine()), str(folder / f"{name}.nii.gz"))
+    out = folder.parent / "skin.yaml"
+    assert cli("scene", "from-segmentation", str(folder), "--obstacle-labels", "aorta", "--target",
+               ",".join(map(str, TARGET)), "--target-direction", "1,0,1", "--entry", "skin",
+               "--insertion=" + ",".join(map(str, SKIN_MARK)), "--entry-within", "50", "--out", str(out)) == 0
+    scene = scene_mod.load(out)
+    found = alternatives(scene, 3, 25.0, lambda sc: planning.plan(sc, "force", "rgrrt", 0.4, seed=1))
+    assert len(found) == 3
+    return scene, [planning.plan_to_dict(r) for r in found]
+
+
+def skin_views(plans: list[dict], order=(0, 1, 2)) -> list[colours.PlanView]:
+    return colours.plan_views([(plans[i], f"p{i}.json") for i in order], spacing=1.0)
+
+
+def boundary_faces(body: np.ndarray, spacing: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """World midpoints (mm) of the faces between a body voxel and an outside voxel (not the
+    image's border faces), on an axis-aligned grid."""
+    out = []
+    for a in range(3):
+        lo, hi = [slice(None)] * 3, [slice(None)] * 3
+        lo[a], hi[a] = slice(0, -1), slice(1, None)
+        idx = np.argwhere(body[tuple(lo)] != body[tuple(hi)]).astype(float)
+        idx[:, a] += 0.5
+        out.append(idx * spacing + origin)
+    return np.vstack(out)
+
+
+def test_a_skin_scene_draws_its_skin_and_its_entries_a_fixed_entry_scene_does_not(skin_scene, chest):
+    scene, plans = skin_scene
+    window, built = static.record(skin_views(plans), scene, options=meshcat_scene.ViewOptions(frames=0))
+    tree = window.tree["meshcat"]
+    assert {"/meshcat/skin/surface", "/meshcat/skin/entry_area"} <= set(built.paths)
+    for part in ("surface", "entry_area"):
+        material = unpack(tree["skin"][part])["materials"][0]
+        assert material["transparent"] and material["opacity"] <= 0.25 and material["side"] == 2
+    names = [n for n, _ in built.structures]
+    assert meshcat_skin.SKIN_NAME in names and meshcat_skin.ENTRY_AREA_NAME in names
+    assert "insertion" not in tree["markers"]  # the skin's reference point is no insertion site
+    assert properties(tree["bounds"])["visible"] is False
+    for i, v in enumerate(built.views):
+        node = tree["entries"][meshcat_scene.plan_key(i, v)]
+        entry = np.asarray(v.plan["entry"]["point"])
+        offset = np.reshape(umsgpack.unpackb(node.transform)["matrix"], (4, 4)).T[:3, 3] / meshcat_scene.MM
+        assert np.linalg.norm(offset - entry) < 0.5  # a disc on the skin at the entry
+        assert unpack(node)["materials"][0]["color"] == colours.hex_colour(v.colour)
+    # the fixed-entry chest scene has neither
+    chest_scene, plan_path = chest
+    fixed = colours.plan_views([(json.loads(plan_path.read_text()), str(plan_path))])
+    window, built = static.record(fixed, scene_mod.load(chest_scene),
+                                  options=meshcat_scene.ViewOptions(frames=0))
+    assert "skin" not in window.tree["meshcat"] and "entries" not in window.tree["meshcat"]
+    assert built.skin is None and not any("/skin" in p for p in built.paths)
+    assert "insertion" in window.tree["meshcat"]["markers"]
+
+
+@pytest.mark.parametrize("voxel", [1.0, meshcat_skin.SKIN_VOXEL])
+def test_the_skin_mesh_lies_on_the_body_surface(skin_scene, voxel):
+    from scipy.spatial import cKDTree
+    from test_skin import ORIGIN, SHAPE, SPACING, masks
+
+    scene, plans = skin_scene
+    window, built = static.record(skin_views(plans), scene,
+                                  options=meshcat_scene.ViewOptions(frames=0, skin_voxel=voxel))
+    step = max(1, round(voxel / SPACING.min()))
+    assert built.skin.step == step
+    cell = step * SPACING.max()  # one voxel of the drawn grid
+    parts = {k: world_positions(window.tree["meshcat"]["skin"][k]) for k in ("surface", "entry_area")}
+    verts = np.vstack(list(parts.values()))
+    faces = boundary_faces(masks()["body"], SPACING, ORIGIN)
+    gap, _ = cKDTree(faces).query(verts)
+    assert gap.max() <= (1e-3 if step == 1 else cell)  # on the voxel faces; within one drawn voxel
+    # and the whole skin is drawn: every boundary face away from the image's ends is near a vertex
+    z = (faces[:, 2] - ORIGIN[2]) / SPACING[2]
+    inner = faces[(z > step + 0.5) & (z < SHAPE[2] - 1.5 - step)]
+    cover, _ = cKDTree(verts).query(inner)
+    assert cover.max() <= cell
+    # the tinted patch is the admissible skin
+    near, _ = cKDTree(scene.skin.points).query(parts["entry_area"])
+    assert near.max() <= 2 * cell
+    assert len(parts["entry_area"]) < len(parts["surface"])
+
+
+def test_the_legend_lists_the_alternatives_by_rank_in_cost_order(skin_scene):
+    from PIL import Image
+
+    scene, plans = skin_scene
+    costs = sorted(p["max_force"] for p in plans)
+    options = meshcat_scene.ViewOptions(frames=0, show_skin=False)
+    _, first = static.record(skin_views(plans), scene, options=options)
+    window, built = static.record(skin_views(plans, (2, 0, 1)), scene, options=options)
+    headings = [h for h, _, _ in built.legend]
+    assert headings == [f"alternative {k}: {c:#.3g} mN/mm" for k, c in enumerate(costs, 1)]
+    assert headings == [h for h, _, _ in first.legend]  # whatever order they came in
+    assert [v.label for v in built.views] == ["alternative 1", "alternative 2", "alternative 3"]
+    assert [v.plan["max_force"] for v in built.views] == costs
+    assert [c for _, c, _ in built.legend] == list(colours.PLAN_COLOURS[:3])
+    # the legend panel draws the plan rows top to bottom in that order, each in its colour
+    hud = window.tree["Cameras"]["default"]["rotated"]["<object>"]["hud"]
+    png = base64.b64decode(unpack(hud["legend"])["images"][0]["url"].split(",", 1)[1])
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+    row = 44  # colours.legend_png's row height: swatch boxes at x = row/4 .. 5 row/4
+    for i, colour in enumerate(colours.PLAN_COLOURS[:3]):
+        assert tuple(pixels[row // 4 + 2 * row * i + row // 2, row // 4 + row // 2]) == colour
+    marks = [m.label for m in built.scales["f_perp"].marks]
+    assert [f"peak {c:.3g} (alternative {k})" for k, c in enumerate(costs, 1)] == marks[:3]

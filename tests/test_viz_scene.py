@@ -12,7 +12,7 @@ from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.errors import InputError
 from needle_ompl.obstacles import Sphere
-from needle_ompl.viz import colours, meshcat_scene, page, shapes, static
+from needle_ompl.viz import colours, meshcat_obstacles, meshcat_scene, page, shapes, static
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "scenes" / "default.yaml"
@@ -199,7 +199,7 @@ def test_obstacle_drawers_generic_and_registered_per_type(views):
     try:
         static.record(views[:1], scene, options=meshcat_scene.ViewOptions(frames=0))
     finally:
-        meshcat_scene._DRAWERS.pop(Blob)
+        meshcat_obstacles._DRAWERS.pop(Blob)
     assert len(calls) == 1
 
 

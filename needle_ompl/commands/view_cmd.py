@@ -14,7 +14,8 @@ target are drawn.
 
 ``--image CT.nrrd|CT.nii.gz`` adds the image's three orthogonal slices through the target
 (:mod:`needle_ompl.viz.image_planes`), in a grey window (``--image-window LO,HI``; default
--1000..400 HU for a CT). The image is read and cut before any server starts: a missing,
+-1000..400 HU for a CT); the viewer crops them to the corridor it frames, draws them
+translucent and shows the axial one first. The image is read and cut before any server starts: a missing,
 unreadable or not 3-D image, or one that does not hold the target, is an InputError (exit 2).
 """
 

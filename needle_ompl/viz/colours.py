@@ -55,6 +55,8 @@ class PlanView:
     colour: tuple[int, int, int] = PLAN_COLOURS[0]
     tree: np.ndarray | None = None
     """Search-tree edges (M, 2, 3) in mm, when the plan carries them (:func:`tree_edges`)."""
+    caption: str | None = None
+    """The legend's heading of the plan (None: its label)."""
 
     @property
     def length(self) -> float:

@@ -12,6 +12,9 @@ outer voxel corners (index -0.5 and n - 0.5 on the two in-plane axes) mapped thr
 affine, so it has the image's own orientation (oblique or flipped grids included), and its
 pixels are the slice's values put through a grey window (lo -> 0, hi -> 255).
 
+:func:`crop_plane` keeps the part of a slice around a box (the viewer crops each slice to the
+region it frames, so the slices do not wall off the view).
+
 The default window is the CT window -1000..400 HU (:data:`CT_WINDOW`) when the image looks like
 a CT (its smallest value <= -500, air), else its 1st..99th percentile.
 """
@@ -154,6 +157,29 @@ def orthogonal_planes(image: Image, point: np.ndarray, window: tuple[float, floa
             name = f"{name} ({'ijk'[axis]})"
         planes.append(Plane(name, axis, int(idx[axis]), image.index_to_world(corners), pixels, win))
     return planes
+
+
+def crop_plane(plane: Plane, low: np.ndarray, high: np.ndarray) -> Plane:
+    """The pixels of ``plane`` covering the box ``low``..``high`` (mm) seen along the plane's
+    normal: the box's eight corners are projected onto the plane (coordinates u, v in 0..1
+    along the edges corner 0 -> 1 and corner 0 -> 2), and the rows and columns of pixels the
+    projections' range touches are kept (at least one of each); corners are those pixels'
+    outer corners, in the same order."""
+    c0 = plane.corners[0]
+    edges = np.column_stack([plane.corners[1] - c0, plane.corners[2] - c0])  # (3, 2)
+    box = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
+                    for z in (low[2], high[2])], float)
+    uv = np.linalg.lstsq(edges, (box - c0).T, rcond=None)[0]  # (2, 8)
+    rows, cols = plane.pixels.shape
+    cut = []
+    for coord, n in ((uv[0], rows), (uv[1], cols)):
+        start = int(np.clip(np.floor(coord.min() * n), 0, n - 1))
+        stop = int(np.clip(np.ceil(coord.max() * n), start + 1, n))
+        cut.append((start, stop))
+    (r0, r1), (k0, k1) = cut
+    pixel_corners = ((r0, k0), (r1, k0), (r0, k1), (r1, k1))
+    corners = np.array([c0 + edges @ [r / rows, k / cols] for r, k in pixel_corners])
+    return Plane(plane.name, plane.axis, plane.index, corners, plane.pixels[r0:r1, k0:k1], plane.window)
 
 
 def plane_png(plane: Plane) -> bytes:

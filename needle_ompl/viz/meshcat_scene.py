@@ -7,17 +7,26 @@ Inputs are in the project's millimetres; this layer alone converts to metres
 live viewer and the static HTML show the same scene. Object paths (the viewer's scene tree,
 under ``/meshcat`` unless noted)::
 
-    obstacles/NNN_<type>        one per obstacle (drawer chosen by type); a segmentation
+    obstacles/NNN_<type>        one per obstacle (drawer chosen by type,
+                                :mod:`needle_ompl.viz.meshcat_obstacles`); a segmentation
     obstacles/NNN_segmentationobstacle/<structure>   has one child per obstacle structure,
                                 in its colour (:mod:`needle_ompl.viz.anatomy_colours`)
+    skin/surface[, skin/entry_area]   a skin-entry scene's body surface, light and mostly
+                                transparent (:mod:`needle_ompl.viz.meshcat_skin`)
     image/<sagittal|coronal|axial>   the image's slices through the target (``--image``),
-                                textured quads with the image's orientation
+                                translucent textured quads with the image's orientation,
+                                cropped to the framed box grown by ``image_margin``; only
+                                the axial one visible at first (``image_shown``)
     markers/insertion, markers/target[, markers/target_direction][, markers/insertion_direction]
-    bounds                      workspace box (line segments)
+                                (no insertion ball in a skin-entry scene: its insertion site
+                                is only the skin's reference point)
+    bounds                      workspace box (line segments; hidden in a skin-entry scene)
     plans/<key>/f_perp          tube coloured by f_perp(s) of the final shape (shown first
     plans/<key>/n               unless ``quantity="n"``), tube coloured by n(s)
     plans/<key>/collar          ring in the plan's identity colour (see the legend)
     plans/<key>/peak            bead where the plan's bottleneck f_perp occurs
+    entries/<key>               skin-entry scenes: a disc in the plan's colour on the skin
+                                where the plan enters (its recorded ``entry``)
     insertion/<key>/NNN         animation frames: the shape with the tip at depth (NNN+1)L/K,
                                 coloured by its own field (hidden except while playing)
     tree/<key>                  search tree as 1-px lines in the plan's colour, if the plan
@@ -26,9 +35,15 @@ under ``/meshcat`` unless noted)::
     /needle_ompl_ready          sentinel, sent last: once it exists the scene is complete
 
 The camera frames the plans, the insertion site, the target and the obstacles (within the
-workspace); a scene with anatomy (a segmentation obstacle: a whole CT is far larger than the
-needle's corridor) frames only the insertion site, the target and the plans, grown by
-:data:`CORRIDOR_MARGIN`. Structures a drawer colours itself are named in the legend.
+workspace); a scene with anatomy (a segmentation obstacle, or entry through the skin: a whole
+CT is far larger than the needle's corridor) frames only the insertion site, the target and
+the plans, grown by :data:`CORRIDOR_MARGIN` (:mod:`needle_ompl.viz.framing`). It looks from
+the side of the insertion axis; raised 45 degrees and turned toward outside the body at the
+entry when the axial slice is shown or the needle enters through the skin.
+Structures a drawer colours itself are named in the legend; in a skin-entry scene (whose
+needle can reach the whole body) anatomy is drawn within the framed box grown by
+:data:`ANATOMY_MARGIN`, and the plans are ranked as alternatives
+(:mod:`needle_ompl.viz.alternative_views`: ``alternative k: cost`` in the legend).
 
 The animation (meshcat ``set_animation``, boolean ``visible`` tracks) starts with the finished
 plan for one frame, replays the insertion over ``animation_seconds`` and ends on the finished
@@ -47,8 +62,8 @@ import meshcat.transformations as tf
 import numpy as np
 from meshcat.animation import Animation
 
-from ..anatomy.obstacle import SegmentationObstacle
 from ..scene import Scene
+from .alternative_views import entry_point, rank_alternatives
 from .colours import (
     QUANTITIES,
     ColourScale,
@@ -64,22 +79,32 @@ from .colours import (
     map_colours,
     risk_summary,
 )
-from .image_planes import Plane
-from .meshcat_anatomy import draw_plane, draw_segmentation
+from .framing import CORRIDOR_MARGIN as CORRIDOR_MARGIN  # re-exported
+from .framing import SKIN_DISTANCE, content_box, insertion_axis, is_skin_scene, outward, place_camera
+from .image_planes import Plane, crop_plane
+from .meshcat_anatomy import draw_plane
+from .meshcat_obstacles import OBSTACLE_COLOUR as OBSTACLE_COLOUR  # re-exported
+from .meshcat_obstacles import ObstacleDrawer as ObstacleDrawer
+from .meshcat_obstacles import draw_shape as draw_shape
+from .meshcat_obstacles import obstacle_drawer, takes_box
+from .meshcat_obstacles import register_obstacle_drawer as register_obstacle_drawer
+from .meshcat_skin import SKIN_OPACITY, SKIN_VOXEL, SkinSurface, draw_entry, draw_skin, skin_surface
 from .metres import MM
-from .shapes import Ball, Shape, obstacle_shape
 
 SENTINEL = "/needle_ompl_ready"
 HUD = "/Cameras/default/rotated/<object>/hud"
 HUD_DISTANCE = 0.03
 """Panels hang this far (m) in front of the camera, so they follow it and face it."""
 HUD_RENDER_ORDER = 10
-OBSTACLE_COLOUR = 0xb8b0a8
 TARGET_COLOUR = 0x1a9850
 """Green: the target (anatomy takes red for arteries, blue for veins)."""
 INSERTION_COLOUR = 0x7b3294
-CORRIDOR_MARGIN = 15.0
-"""mm around plans and markers framed by the camera in scenes with anatomy."""
+LEVEL_VIEW, RAISED_VIEW = 0.35, 1.0
+"""Camera rise (:func:`needle_ompl.viz.framing.place_camera`): about 19 degrees; 45 degrees in
+a skin-entry scene or when the axial image slice is shown (then also turned toward outside
+the body at the entry: the skin's outward normal, or back along the insertion axis)."""
+ANATOMY_MARGIN = 25.0
+"""mm: a skin-entry scene draws its obstacle anatomy within the framed box grown by this."""
 LEGEND_STRUCTURES = 16
 """Structures named in the legend at most (the rest: one note)."""
 
@@ -102,7 +127,16 @@ class ViewOptions:
     show_bounds: bool = True
     show_tree: bool = True
     planes: tuple[Plane, ...] = ()
-    """Image slices to draw (:func:`needle_ompl.viz.image_planes.orthogonal_planes`)."""
+    """Image slices to draw (:func:`needle_ompl.viz.image_planes.orthogonal_planes`), each
+    cropped to the framed box grown by ``image_margin`` (mm)."""
+    image_margin: float = 20.0
+    image_opacity: float = 0.75
+    image_shown: tuple[str, ...] | None = ("axial",)
+    """Names of the slices visible at first (None: all); the others are switched on under
+    Open Controls > Scene > meshcat > image."""
+    show_skin: bool = True
+    skin_voxel: float = SKIN_VOXEL
+    skin_opacity: float = SKIN_OPACITY
 
     def __post_init__(self) -> None:
         if self.quantity not in QUANTITIES:
@@ -122,6 +156,13 @@ class BuiltScene:
     scales: dict[str, ColourScale] = field(default_factory=dict)
     box: tuple[np.ndarray, np.ndarray] | None = None
     structures: tuple[tuple[str, tuple[int, int, int]], ...] = ()
+    views: tuple[PlanView, ...] = ()
+    """The plans as drawn: alternatives of a skin-entry scene ranked (:mod:`.alternative_views`)."""
+    planes: tuple[Plane, ...] = ()
+    """The image slices as drawn (cropped)."""
+    skin: SkinSurface | None = None
+    legend: tuple[tuple[str, tuple[int, int, int], str], ...] = ()
+    """The legend's plan rows, top to bottom: (heading, identity colour, detail)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -185,46 +226,6 @@ def _arrow(vis: Any, start: np.ndarray, direction: np.ndarray, length: float, ra
 
 
 # --------------------------------------------------------------------------------------------
-# Obstacles: drawn from their shape, or by the drawer of their type (segmentations: the
-# anatomy drawer; other packages may register more)
-
-
-ObstacleDrawer = Callable[[Any, Any, float], Sequence[Swatch] | None]
-"""drawer(vis, obstacle, opacity): draw one obstacle (mm) at the node ``vis``; it may return
-legend rows (name, RGB 0-255) for what it drew in its own colours."""
-_DRAWERS: dict[type, ObstacleDrawer] = {SegmentationObstacle: draw_segmentation}
-
-
-def register_obstacle_drawer(kind: type, drawer: ObstacleDrawer) -> None:
-    """Draw obstacles of class ``kind`` (and subclasses) with ``drawer``."""
-    _DRAWERS[kind] = drawer
-
-
-def obstacle_drawer(obstacle: Any) -> ObstacleDrawer | None:
-    """The drawer of the nearest registered class, else one drawing the obstacle's shape
-    (:func:`needle_ompl.viz.shapes.obstacle_shape`); None when it has no drawable shape."""
-    for cls in type(obstacle).__mro__:
-        if cls in _DRAWERS:
-            return _DRAWERS[cls]
-    shape = obstacle_shape(obstacle)
-    if shape is None:
-        return None
-    return lambda vis, _ob, opacity: draw_shape(vis, shape, opacity)
-
-
-def draw_shape(vis: Any, shape: Shape, opacity: float) -> None:
-    """A ball or a triangle mesh (mm), in the obstacle colour, transparent when opacity < 1."""
-    material = g.MeshLambertMaterial(color=OBSTACLE_COLOUR, opacity=opacity, transparent=opacity < 1,
-                                     depthWrite=opacity >= 1)
-    if isinstance(shape, Ball):
-        vis.set_object(g.Sphere(shape.radius * MM), material)
-        vis.set_transform(tf.translation_matrix(shape.center * MM))
-    else:
-        vis.set_object(g.TriangularMeshGeometry(shape.vertices * MM, shape.faces.astype(np.uint32)),
-                       material)
-
-
-# --------------------------------------------------------------------------------------------
 # The scene
 
 
@@ -238,38 +239,6 @@ def _tube(vis: Any, points_mm: np.ndarray, colours: np.ndarray, radius: float, s
     verts, faces, col = tube_mesh(np.asarray(points_mm) * MM, radius * MM, colours, sides)
     vis.set_object(g.TriangularMeshGeometry(verts, faces, color=col),
                    g.MeshLambertMaterial(vertexColors=True))
-
-
-def _content_box(views: Sequence[PlanView], scene: Scene | None,
-                 markers: Markers) -> tuple[np.ndarray, np.ndarray]:
-    span = float(np.linalg.norm(markers.target - markers.insertion))
-    pts = [v.points for v in views] + [markers.insertion[None], markers.target[None]]
-    if markers.target_direction is not None:
-        d = markers.target_direction
-        pts.append((markers.target + 0.12 * span * d / np.linalg.norm(d))[None])
-    obstacles = scene.obstacles if scene is not None else ()
-    if any(isinstance(ob, SegmentationObstacle) for ob in obstacles):  # anatomy: the corridor
-        allp = np.vstack(pts)
-        return allp.min(axis=0) - CORRIDOR_MARGIN, allp.max(axis=0) + CORRIDOR_MARGIN
-    for ob in obstacles:
-        shape = obstacle_shape(ob)
-        if shape is not None:  # framed within the planning workspace
-            pts.append(np.clip(shape.extent(), scene.bounds_low, scene.bounds_high))
-    allp = np.vstack(pts)
-    return allp.min(axis=0), allp.max(axis=0)
-
-
-def _camera(vis: Any, lo: np.ndarray, hi: np.ndarray, axis: np.ndarray) -> None:
-    """Look at the centre (the origin after centring) from the side of the insertion axis."""
-    a = axis / max(np.linalg.norm(axis), 1e-12)
-    up = np.array([0.0, 0.0, 1.0])
-    side = np.array([0.66, -0.75, 0.0]) if abs(a[2]) > 0.7 else np.cross(a, up)
-    side = side - np.dot(side, a) * a
-    direction = side / np.linalg.norm(side) + 0.35 * up
-    direction /= np.linalg.norm(direction)
-    radius = 0.5 * float(np.linalg.norm(hi - lo)) * MM
-    x, y, z = direction * max(radius, 1e-3) / np.sin(np.radians(37.5)) * 0.98
-    vis["/Cameras/default/rotated/<object>"].set_property("position", [float(x), float(z), float(-y)])
 
 
 def _panel(vis: Any, png: bytes, aspect: float, height: float, centre: tuple[float, float]) -> None:
@@ -309,29 +278,49 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
     if markers is None:
         markers = Markers.from_scene(scene) if scene is not None else Markers.from_plan(dict(views[0].plan))
     radius = opt.tube_radius or markers.tube_radius
+    skin = is_skin_scene(scene)
+    views = rank_alternatives(views) if skin else list(views)
     paths: list[str] = []
 
     def node(path: str) -> Any:
         paths.append(path if path.startswith("/") else "/meshcat/" + path)
         return vis[path]
 
-    lo, hi = _content_box(views, scene, markers)
+    lo, hi = content_box(views, scene, markers)
     centre = 0.5 * (lo + hi)
     vis.set_transform(tf.translation_matrix(-centre * MM))
     vis["/Background"].set_property("visible", False)  # meshcat 0.3.2's gradient renders black
     vis["/Grid"].set_property("visible", False)
     vis["/Axes"].set_property("visible", False)
-    _camera(vis, lo, hi, markers.target - markers.insertion)
+    axis = insertion_axis(views, scene, markers)
+    raised = skin or any(p.name == "axial" and (opt.image_shown is None or "axial" in opt.image_shown)
+                         for p in opt.planes)  # look down onto the axial slice and the skin
+    outside = outward(views) if skin else None
+    if raised and outside is None:
+        outside = -axis / max(float(np.linalg.norm(axis)), 1e-12)
+    place_camera(vis, lo, hi, axis, outside, RAISED_VIEW if raised else LEVEL_VIEW,
+                 SKIN_DISTANCE if skin else 1.0)
 
     swatches: list[Swatch] = []
+    clip = (lo - ANATOMY_MARGIN, hi + ANATOMY_MARGIN)
     for i, ob in enumerate(scene.obstacles if scene is not None else ()):
         drawer = obstacle_drawer(ob)
         if drawer is not None:
             path = f"obstacles/{i:03d}_{type(ob).__name__.lower()}"
-            rows = drawer(node(path), ob, opt.obstacle_opacity)
+            within = {"box": clip} if skin and takes_box(drawer) else {}
+            rows = drawer(node(path), ob, opt.obstacle_opacity, **within)
             swatches += [r for r in rows or () if r not in swatches]
-    for plane in opt.planes:
-        draw_plane(node(f"image/{plane.name}"), plane)
+    surface = None
+    if skin and opt.show_skin:
+        surface = skin_surface(scene.skin, opt.skin_voxel, scene.source)
+        for name, row in draw_skin(vis["skin"], surface, opt.skin_opacity):
+            paths.append(f"/meshcat/skin/{name}")
+            swatches.append(row)
+    planes = tuple(crop_plane(p, lo - opt.image_margin, hi + opt.image_margin) for p in opt.planes)
+    for plane in planes:
+        draw_plane(node(f"image/{plane.name}"), plane, opt.image_opacity)
+        if opt.image_shown is not None and plane.name not in opt.image_shown:
+            vis[f"image/{plane.name}"].set_property("visible", False)
     if scene is not None and opt.show_bounds:
         b0, b1 = scene.bounds_low, scene.bounds_high
         corners = np.array([[x, y, z] for x in (b0[0], b1[0]) for y in (b0[1], b1[1])
@@ -340,13 +329,16 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
         seg = np.array([corners[e] for ab in edges for e in ab]).T * MM
         node("bounds").set_object(g.LineSegments(g.PointsGeometry(seg.astype(np.float32)),
                                                  g.LineBasicMaterial(color=0x8890a0)))
+        if skin:  # the whole body: lines across the view
+            vis["bounds"].set_property("visible", False)
     mark = max(1.2, 1.3 * radius)
-    node("markers/insertion").set_object(g.Sphere(max(markers.insertion_tolerance, mark) * MM),
-                                         g.MeshLambertMaterial(color=INSERTION_COLOUR))
-    vis["markers/insertion"].set_transform(tf.translation_matrix(markers.insertion * MM))
+    if not skin:  # a skin scene's insertion site is only the skin's reference point
+        node("markers/insertion").set_object(g.Sphere(max(markers.insertion_tolerance, mark) * MM),
+                                             g.MeshLambertMaterial(color=INSERTION_COLOUR))
+        vis["markers/insertion"].set_transform(tf.translation_matrix(markers.insertion * MM))
     node("markers/target").set_object(g.Sphere(mark * 1.3 * MM), g.MeshLambertMaterial(color=TARGET_COLOUR))
     vis["markers/target"].set_transform(tf.translation_matrix(markers.target * MM))
-    span = float(np.linalg.norm(markers.target - markers.insertion))
+    span = float(np.linalg.norm(insertion_axis(views, scene, markers)))
     if markers.target_direction is not None:
         _arrow(node("markers/target_direction"), markers.target, markers.target_direction, 0.12 * span,
                0.35 * mark, TARGET_COLOUR)
@@ -372,6 +364,8 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
         node(f"plans/{key}/peak").set_object(g.Sphere(1.7 * radius * MM),
                                              g.MeshLambertMaterial(color=0xffffff, opacity=0.55))
         vis[f"plans/{key}/peak"].set_transform(tf.translation_matrix(v.point_at(v.peak.s) * MM))
+        if skin and (entry := entry_point(v)) is not None:
+            draw_entry(node(f"entries/{key}"), *entry, v.colour)
         if v.tree is not None and opt.show_tree:
             seg = v.tree.reshape(-1, 3).T * MM
             node(f"tree/{key}").set_object(g.LineSegments(g.PointsGeometry(seg.astype(np.float32)),
@@ -385,16 +379,23 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
                (1.15 * HUD_DISTANCE - aspect * bar_h / 2, -0.05 * HUD_DISTANCE))
         if q != opt.quantity:
             vis[f"{HUD}/colourbar_{q}"].set_property("visible", False)
-    entries = [(v.label, v.colour, f"peak f\u22a5 {v.peak.cost:.3g} mN/mm, L {v.length:.1f} mm, "
+    entries = [(v.caption or v.label, v.colour, f"peak f\u22a5 {v.peak.cost:.3g} mN/mm, L {v.length:.1f} mm, "
                 f"n(0) {v.n[0]:.4g} mN" + (f"; {r}" if (r := risk_summary(v.plan)) else "")) for v in views]
     notes = ["tube: needle + clearance, coloured by its force", "collar: plan colour; bead: peak f\u22a5"]
+    if any(p.startswith("/meshcat/entries/") for p in paths):
+        notes.append("disc: where the plan enters the skin")
     if frames:
         notes.append("Open Controls > Animations > play: insertion")
     if len(swatches) > LEGEND_STRUCTURES:
         notes.append(f"... and {len(swatches) - LEGEND_STRUCTURES} more (Open Controls > obstacles)")
-    if opt.planes:
-        lo_w, hi_w = opt.planes[0].window
-        notes.append(f"image slices through the target, grey {lo_w:g}..{hi_w:g}")
+    if planes:
+        lo_w, hi_w = planes[0].window
+        hidden = [p.name for p in planes if opt.image_shown is not None and p.name not in opt.image_shown]
+        seen = [p.name for p in planes if p.name not in hidden]
+        what = f"{seen[0]} image slice at" if len(seen) == 1 else "image slices through"
+        notes.append(f"{what} the target, grey {lo_w:g}..{hi_w:g}")
+        if hidden:
+            notes.append("other slices: Open Controls > Scene > meshcat > image")
     shown = swatches[:LEGEND_STRUCTURES]
     png, aspect = legend_png(entries, notes, swatches=shown)
     legend_h = 0.05 * HUD_DISTANCE * (2 * len(entries) + len(shown) + len(notes) + 0.5)
@@ -403,7 +404,8 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
     if views:
         vis.window.send(_RawCommand(_switch_control(keys)))
     node(SENTINEL).set_object(g.Box([1e-6] * 3), g.MeshBasicMaterial(opacity=0.0, transparent=True))
-    return BuiltScene(tuple(paths), centre, seconds, scales, (lo, hi), tuple(swatches))
+    return BuiltScene(tuple(paths), centre, seconds, scales, (lo, hi), tuple(swatches), tuple(views),
+                      planes, surface, tuple(entries))
 
 
 def _animate(vis: Any, node: Callable[[str], Any], keys: Sequence[str], frames: Sequence[Sequence[Frame]],
