@@ -13,9 +13,9 @@ Scene file::
 
 The body (:mod:`needle_ompl.anatomy.body`) gives the depth field D (mm under the skin, > 0
 inside); the skin is D = 0 and its inward normal n = grad D / |grad D|. The **admissible
-entry points** are the skin points (a body voxel with an outside face neighbour, moved onto
-D = 0 by Newton steps along grad D) that do not lie on a face of the image's border (where the
-image cuts the body: not skin), lie within ``max_length`` of the target and, when given,
+entry points** are the skin points (the midpoints of the faces between a body voxel and an
+outside voxel, where D = 0; not the faces of the image's border, where the image cuts the
+body: not skin) that lie within ``max_length`` of the target and, when given,
 within ``within``, keep more than the tube radius from every obstacle, and lie outside the
 balls a caller excludes (:meth:`SkinRegion.without`, for alternative plans). Structures that
 must not be crossed under the skin (ribs) are obstacles of the scene.
@@ -54,7 +54,6 @@ SMOOTH = 2.0
 follows the staircase (on an elliptic cylinder of 1.5 x 1.5 x 2.5 mm voxels it lies up to
 0.63 rad from the true normal); central differences 2 voxels apart stay within 0.23 rad. An
 entry must lie within the angle of both."""
-NEWTON_STEPS = 3
 NEAR_SHARE = 0.5
 """Share of the goal samples drawn near the target (:meth:`SkinRegion.sample`)."""
 NEAR_SD = 0.02
@@ -233,20 +232,23 @@ class SkinSpec:
 
 def skin_points(body: np.ndarray, affine: np.ndarray, depth: DistanceFieldWorld
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Skin points (m, 3) and inward unit normals (m, 3): body voxels with an outside face
-    neighbour, off the image's border faces, moved onto D = 0 along grad D."""
-    from scipy import ndimage
-
-    edge = body & ~ndimage.binary_erosion(body, border_value=1)
-    idx = np.argwhere(edge)
-    inner = np.all((idx > 0) & (idx < np.array(body.shape) - 1), axis=1)
-    idx = idx[inner]
-    x = idx @ np.asarray(affine, float)[:3, :3].T + np.asarray(affine, float)[:3, 3]
-    for _ in range(NEWTON_STEPS):
-        v = depth.clearance(x)
-        g = depth.gradient(x)
-        x = x - (v / np.maximum(np.einsum("ij,ij->i", g, g), 1e-12))[:, None] * g
+    """Skin points (m, 3) and inward unit normals (m, 3): the midpoints of the faces between a
+    body voxel and an outside voxel of the image (so not the faces where the image cuts the
+    body), where the depth field's zero level lies (one Newton step along grad D settles the
+    anisotropic cases)."""
+    A = np.asarray(affine, float)
+    out = []
+    for a in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[a], hi[a] = slice(0, -1), slice(1, None)
+        idx = np.argwhere(body[tuple(lo)] != body[tuple(hi)]).astype(float)
+        idx[:, a] += 0.5
+        out.append(idx @ A[:3, :3].T + A[:3, 3])
+    x = np.vstack(out)
+    v = depth.clearance(x)
     g = depth.gradient(x)
+    x = x - (v / np.maximum(np.einsum("ij,ij->i", g, g), 1e-12))[:, None] * g
     norm = np.linalg.norm(g, axis=1)
     ok = (norm > 1e-6) & (np.abs(depth.clearance(x)) <= 0.05)
     return x[ok], g[ok] / norm[ok, None]
