@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..naming import unique_names
 from .centreline import PlanCentreline
 from .frames import from_world
 
@@ -90,15 +91,7 @@ def dumps_of(plans: Sequence[PlanCentreline], system: str) -> str:
 
 def curve_names(plans: Sequence[PlanCentreline]) -> list[str]:
     """Each plan's file stem (``plan.2.json`` -> ``plan.2``), a repeat suffixed `` (2)``, ..."""
-    out: list[str] = []
-    for plan in plans:
-        stem = Path(plan.source).stem or "plan"
-        name, k = stem, 1
-        while name in out:
-            k += 1
-            name = f"{stem} ({k})"
-        out.append(name)
-    return out
+    return unique_names(Path(plan.source).stem or "plan" for plan in plans)
 
 
 def curve(plan: PlanCentreline, system: str) -> dict[str, Any]:

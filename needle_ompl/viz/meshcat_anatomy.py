@@ -15,6 +15,7 @@ import meshcat.transformations as tf
 import numpy as np
 
 from ..anatomy.obstacle import SegmentationObstacle
+from ..naming import unique_names
 from .anatomy_colours import structure_colours
 from .colours import Swatch, hex_colour
 from .image_planes import Plane, plane_png
@@ -26,15 +27,7 @@ DISPLAY_VOXEL = 3.0
 
 def structure_node_names(names: Sequence[str]) -> list[str]:
     """Scene-tree names of structures: the name without ``/``, made unique (``name (2)``)."""
-    out: list[str] = []
-    for name in names:
-        base = name.replace("/", "-").strip() or "structure"
-        safe, n = base, 1
-        while safe in out:
-            n += 1
-            safe = f"{base} ({n})"
-        out.append(safe)
-    return out
+    return unique_names(name.replace("/", "-").strip() or "structure" for name in names)
 
 
 def draw_segmentation(vis: Any, obstacle: SegmentationObstacle, opacity: float,
