@@ -29,6 +29,10 @@ class Obstacle(ABC):
     def to_dict(self) -> dict[str, Any]:
         """The scene-file form."""
 
+    def keeps_clear(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """(m,) bool: each point lies farther than ``radius`` from the obstacle."""
+        return self.clearance(points) > radius
+
     def bind_reach(self, reach: Any) -> None:  # noqa: B027 (most obstacles need nothing)
         """Learn the box every plan point lies in (:class:`needle_ompl.anatomy.crop.Reach`);
         obstacles known only near the needle (segmentations) crop themselves to it."""

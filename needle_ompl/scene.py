@@ -42,14 +42,14 @@ import yaml
 
 from . import params as params_mod
 from .anatomy import markups_points
+from .anatomy.body_field import open_body
 from .anatomy.crop import Reach
-from .anatomy.grid import grid_bounds
 from .anatomy.tissue import check_tissue  # importing it also registers ``type: segmentation``
 from .collision import SAFETY_MARGIN
 from .errors import InputError
 from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
-from .skin import SkinRegion, build_region, open_body, parse_spec
+from .skin import SkinRegion, build_region, parse_spec
 from .validate import mapping, no_unknown_keys, number, read_text, require, vector
 
 SCENE_FORMAT = "needle-ompl/scene"
@@ -134,13 +134,6 @@ def default_bounds(insertion: np.ndarray, target: np.ndarray) -> tuple[np.ndarra
     return np.minimum(insertion, target) - margin, np.maximum(insertion, target) + margin
 
 
-def skin_bounds(shape: tuple[int, ...], affine: np.ndarray, target: np.ndarray, max_length: float
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The body image's box cut to the box of the ball of radius max_length around the target."""
-    low, high = grid_bounds(affine, shape)
-    return np.maximum(low, target - max_length), np.minimum(high, target + max_length)
-
-
 def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> Scene:
     """Parse and check a scene object; every problem names ``source`` and the field."""
     obj = mapping(source, "", obj)
@@ -197,7 +190,8 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
     obstacles = tuple(parse_obstacle(source, f"obstacles[{i}]", o, base_dir)
                       for i, o in enumerate(raw_obs))
     model = _force_model(source, obj.get("force_model", params_mod.DEFAULT_PRESET), needle, base_dir)
-    body = None if skin_spec is None else open_body(skin_spec, source, obstacles)
+    body = (None if skin_spec is None
+            else open_body(skin_spec.body, source, obstacles, target, needle.max_length, base_dir))
     if "bounds" in obj:
         b = mapping(source, "bounds", obj["bounds"])
         no_unknown_keys(source, b, {"low", "high"}, "bounds.")
@@ -206,7 +200,7 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         if np.any(high <= low):
             raise InputError(source, "bounds", "high must exceed low on every axis")
     elif body is not None:
-        low, high = skin_bounds(body[0].shape, body[1], target, needle.max_length)
+        low, high = body.low, body.high
     else:
         low, high = default_bounds(insertion, target)
     if body is None:
@@ -222,10 +216,10 @@ def from_dict(obj: Any, source: str = "scene", base_dir: Path | None = None) -> 
         def keep_clear(points: np.ndarray) -> np.ndarray:
             ok = np.all((points >= low) & (points <= high), axis=1)
             for ob in obstacles:
-                ok &= ob.clearance(points) > needle.tube_radius
+                ok &= ob.keeps_clear(points, needle.tube_radius)
             return ok
 
-        skin = build_region(skin_spec, *body, source, target, needle.max_length, tol, keep_clear, insertion)
+        skin = build_region(skin_spec, body, source, target, needle.max_length, tol, keep_clear, insertion)
         insertion = skin.center
     extra = {"tissue": check_tissue(source, obj["tissue"], obstacles)} if "tissue" in obj else {}
     scene = Scene(needle, insertion, target, direction, obstacles, model,
@@ -293,6 +287,8 @@ def check_feasible(scene: Scene) -> None:
         if np.any(point < scene.bounds_low) or np.any(point > scene.bounds_high):
             raise InputError(src, name, "lies outside the workspace bounds")
         for i, ob in enumerate(scene.obstacles):
+            if ob.keeps_clear(point[None, :], r)[0]:  # (a segmentation's field is built only to say why not)
+                continue
             gap = float(ob.clearance(point[None, :])[0])
             if gap <= r:
                 where = "inside" if gap < 0 else "too close to"

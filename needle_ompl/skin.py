@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from .anatomy.distance_field import DistanceFieldWorld
+from .anatomy.body import BODY_HU
+from .anatomy.body_field import Body
 from .errors import InputError
 from .geometry import arc_points
 from .validate import mapping, no_unknown_keys, number, require, vector
@@ -82,51 +83,78 @@ class BodySource:
         return {"image": self.image, **({"structure": self.structure} if self.structure is not None
                                          else {"structures": "all"})}
 
-    def mask(self, source: str, obstacles=()) -> tuple[np.ndarray, np.ndarray]:
-        """(body mask, affine); a segmentation an obstacle of ``obstacles`` has opened already
-        is read through it."""
-        from .anatomy.body import BODY_HU, coarsen, ct_body, fill_axial
+    def key(self) -> dict[str, Any]:
+        """What of the source the body depends on besides its files' content."""
+        if self.ct is not None:
+            return {"ct": BODY_HU if self.threshold is None else self.threshold}
+        return {"structure": self.structure}
+
+    def segmentation(self, source: str, obstacles=()):
+        """The segmentation of ``image`` (one an obstacle of ``obstacles`` has opened already)."""
         from .anatomy.catalogue import open_segmentation
         from .anatomy.field_cache import FieldCache
 
-        if self.ct is not None:
-            return ct_body(self.resolved(self.ct), BODY_HU if self.threshold is None else self.threshold)
         path = self.resolved(str(self.image))
         if not path.exists():
             raise InputError(source, "insertion.body.image", f"no such file {path}")
         seg = next((ob.segmentation for ob in obstacles if getattr(ob, "path", None) is not None
                     and Path(ob.path).resolve() == path.resolve()), None)
-        if seg is None:
-            seg = open_segmentation(path, None, FieldCache(path.parent))
-        if self.structure is None:  # every structure: every labelled voxel of every layer
-            mask = np.zeros(seg.shape, bool)
-            for layer in sorted({s.layer for s in seg.structures}):
-                mask |= np.asarray(seg.layer(layer, None)) != 0
-        else:
-            mask = seg.mask(seg.find([self.structure], source, "insertion.body.structure"))
-        mask, affine = coarsen(mask, seg.affine)
+        return open_segmentation(path, None, FieldCache(path.parent)) if seg is None else seg
+
+    def content(self, source: str, obstacles=()) -> tuple[str, Path]:
+        """(hash of the body's files' bytes, the folder of its image)."""
+        from .anatomy.field_cache import content_hash
+        from .anatomy.reading import source_files
+
+        if self.ct is not None:
+            path = self.resolved(self.ct)
+            return content_hash(source_files(path)), path.parent
+        seg = self.segmentation(source, obstacles)
+        return str(seg.content), Path(seg.source).parent
+
+    def mask(self, source: str, obstacles=(), reach: tuple[np.ndarray, np.ndarray] | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """(body mask, affine) of the image, or of the axial slices whose voxels can lie in the
+        world box ``reach`` (:func:`needle_ompl.anatomy.body.axial_slab`: the holes are filled
+        per axial slice, so cutting across that axis changes nothing else)."""
+        from .anatomy.body import axial_slab, c_order, coarsen, ct_body, fill_axial
+        from .anatomy.grid import box_affine
+
+        if self.ct is not None:
+            threshold = BODY_HU if self.threshold is None else self.threshold
+            return ct_body(self.resolved(self.ct), threshold, reach)
+        seg = self.segmentation(source, obstacles)
+        slab = None if reach is None else axial_slab(seg.shape, seg.affine, *reach)
+        if self.structure is not None:
+            mask = seg.mask(seg.find([self.structure], source, "insertion.body.structure"), slab)
+        else:  # every structure: every labelled voxel of every layer
+            layers = sorted({s.layer for s in seg.structures})
+            mask = np.asarray(seg.layer(layers[0], slab))
+            for layer in layers[1:]:
+                mask = (mask != 0) | (np.asarray(seg.layer(layer, slab)) != 0)
+        mask, affine = coarsen(*c_order(mask, seg.affine if slab is None else box_affine(seg.affine, slab)))
         return fill_axial(mask, affine), affine
 
 
 class SkinRegion:
-    """The admissible skin of ``spec`` (module docstring): ``depth`` field, admissible
-    ``points`` (m, 3) with inward unit ``normals`` (m, 3), the reference point ``center`` and
-    the depth grid's largest voxel ``spacing`` (mm)."""
+    """The admissible skin of ``spec`` (module docstring) on ``body`` (its ``depth`` field and
+    mask): admissible ``points`` (m, 3) with inward unit ``normals`` (m, 3), the reference point
+    ``center`` and the body grid's largest voxel ``spacing`` (mm)."""
 
     is_patch = True
     direction = None
     radius = 0.0
 
-    def __init__(self, spec: SkinSpec, depth: DistanceFieldWorld, points: np.ndarray, normals: np.ndarray,
-                 tolerance: float, center: np.ndarray, spacing: float, target: np.ndarray,
+    def __init__(self, spec: SkinSpec, body: Body, points: np.ndarray, normals: np.ndarray,
+                 tolerance: float, center: np.ndarray, target: np.ndarray,
                  excluded: tuple[tuple[np.ndarray, float], ...] = ()) -> None:
         from scipy.spatial import cKDTree
 
-        self.spec, self.depth, self.points, self.normals = spec, depth, points, normals
+        self.spec, self.body, self.depth, self.points, self.normals = spec, body, body.depth, points, normals
         self.target = target
         self.by_distance = np.argsort(np.linalg.norm(points - target, axis=1), kind="stable")
         self.max_angle, self.tolerance, self.center = spec.max_angle, tolerance, center
-        self.spacing = spacing
+        self.spacing = body.spacing
         self.excluded = excluded
         self.cos_max = math.cos(self.max_angle)
         self.tree = cKDTree(points)
@@ -210,8 +238,8 @@ class SkinRegion:
         keep = np.linalg.norm(self.points - point, axis=1) >= radius
         if not keep.any():
             raise InputError("--alternatives", "", "no admissible skin point is left")
-        return SkinRegion(self.spec, self.depth, self.points[keep], self.normals[keep],
-                          self.tolerance, self.center, self.spacing, self.target,
+        return SkinRegion(self.spec, self.body, self.points[keep], self.normals[keep],
+                          self.tolerance, self.center, self.target,
                           (*self.excluded, (np.asarray(point, float), float(radius))))
 
 
@@ -230,48 +258,14 @@ class SkinSpec:
         return out
 
 
-def skin_points(body: np.ndarray, affine: np.ndarray, depth: DistanceFieldWorld
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Skin points (m, 3) and inward unit normals (m, 3): the midpoints of the faces between a
-    body voxel and an outside voxel of the image (so not the faces where the image cuts the
-    body), where the depth field's zero level lies (one Newton step along grad D settles the
-    anisotropic cases)."""
-    A = np.asarray(affine, float)
-    out = []
-    for a in range(3):
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[a], hi[a] = slice(0, -1), slice(1, None)
-        idx = np.argwhere(body[tuple(lo)] != body[tuple(hi)]).astype(float)
-        idx[:, a] += 0.5
-        out.append(idx @ A[:3, :3].T + A[:3, 3])
-    x = np.vstack(out)
-    v = depth.clearance(x)
-    g = depth.gradient(x)
-    x = x - (v / np.maximum(np.einsum("ij,ij->i", g, g), 1e-12))[:, None] * g
-    norm = np.linalg.norm(g, axis=1)
-    ok = (norm > 1e-6) & (np.abs(depth.clearance(x)) <= 0.05)
-    return x[ok], g[ok] / norm[ok, None]
-
-
-def open_body(spec: SkinSpec, source: str, obstacles=()) -> tuple[np.ndarray, np.ndarray, DistanceFieldWorld]:
-    """(body mask, its affine, its depth field) of ``spec`` (``obstacles``: the scene's, whose
-    segmentations it reuses)."""
-    from .anatomy.body import depth_field
-
-    body, affine = spec.body.mask(source, obstacles)
-    return body, affine, depth_field(body, affine, source)
-
-
-def build_region(spec: SkinSpec, body: np.ndarray, affine: np.ndarray, depth: DistanceFieldWorld,
-                 source: str, target: np.ndarray, max_length: float, tolerance: float, keep_clear,
-                 center: np.ndarray | None = None) -> SkinRegion:
-    """The region of ``spec`` for a target and needle: admissible points within max_length of
-    the target, where ``keep_clear(points)`` (m,) holds; ``center`` (default: the mark of
+def build_region(spec: SkinSpec, body: Body, source: str, target: np.ndarray, max_length: float,
+                 tolerance: float, keep_clear, center: np.ndarray | None = None) -> SkinRegion:
+    """The region of ``spec`` for a target and needle: the body's skin points within max_length
+    of the target where ``keep_clear(points)`` (m,) holds; ``center`` (default: the mark of
     ``within``, else the admissible point nearest the target) is its reference point."""
-    if not float(depth.clearance(np.asarray(target, float)[None, :])[0]) > 0.0:
+    if not float(body.depth.clearance(np.asarray(target, float)[None, :])[0]) > 0.0:
         raise InputError(source, "target.position", "lies outside the body")
-    points, normals = skin_points(body, affine, depth)
+    points, normals = body.points, body.normals
     ok = np.linalg.norm(points - target, axis=1) <= max_length
     if spec.within is not None:
         ok &= np.linalg.norm(points - spec.within[0], axis=1) <= spec.within[1]
@@ -284,8 +278,7 @@ def build_region(spec: SkinSpec, body: np.ndarray, affine: np.ndarray, depth: Di
     if center is None:
         center = (spec.within[0] if spec.within is not None
                   else points[int(np.argmin(np.linalg.norm(points - target, axis=1)))])
-    spacing = float(np.linalg.norm(np.asarray(affine, float)[:3, :3], axis=0).max())
-    return SkinRegion(spec, depth, points, normals, tolerance, np.asarray(center, float), spacing,
+    return SkinRegion(spec, body, points, normals, tolerance, np.asarray(center, float),
                       np.asarray(target, float))
 
 

@@ -11,8 +11,8 @@ the skin within 0.35 rad of the inward normal, ribs excluded (obstacles), throug
   (``--ct CTChest4.nrrd``);
 - ``lung``: the shipped lung phantom, the body the union of its structures;
 - ``ct_sized``: the CT-sized (512 x 512 x 400, 0.7 x 0.7 x 1 mm, oblique) resampled chest
-  segmentation of ``scripts/bench_anatomy.py`` (its target, no arrival direction there: free),
-  the body the union of its structures.
+  segmentation of ``scripts/bench_anatomy.py`` (its target and arrival direction, insertion ->
+  target), the body the union of its structures.
 
 ``--study RUNS`` also reruns the README's chest-CT study (``experiment scene``, force against
 length planner, RUNS seeds of 10 s, one worker) on the shipped chest-CT scene with its insertion
@@ -96,7 +96,9 @@ def scene_inputs(name: str, out: Path) -> list[str]:
         import bench_anatomy
 
         data = bench_anatomy.make_inputs()
+        direction = np.subtract(data["target"], data["insertion"])
         return [data["image"], "--obstacle-labels", "2,3,4", "--target", ",".join(map(str, data["target"])),
+                "--target-direction", ",".join(f"{v:.4f}" for v in direction),
                 "--tissue-labels", bench_anatomy.TISSUE,
                 "--needle-from", str(bench_anatomy.OUT / "needle.yaml")]
     raise SystemExit(f"unknown scene {name!r}")

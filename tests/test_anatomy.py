@@ -192,6 +192,9 @@ def test_field_cache_is_reused_and_rebuilt_when_the_image_changes(inputs, tmp_pa
     assert r.returncode == 0, r.stderr
     counts = field_cache.COUNTS
     before = dict(counts)
+    scene_mod.load(out).obstacles[0].world()  # the catalogue cached; the field built on first use
+    assert counts["built"] == before["built"] + 1 and counts["loaded"] >= before["loaded"] + 1
+    before = dict(counts)
     first = scene_mod.load(out)
     first.obstacles[0].world()
     assert counts["built"] == before["built"] and counts["loaded"] >= before["loaded"] + 2
@@ -201,11 +204,11 @@ def test_field_cache_is_reused_and_rebuilt_when_the_image_changes(inputs, tmp_pa
     write_nifti(image, lab, grid_affine())
     before = dict(counts)
     again = scene_mod.load(out)
-    assert counts["built"] == before["built"] + 2
     p = np.array([[10.0, -10.0, 0.0]])
     assert again.obstacles[0].clearance(p)[0] < 0 < first.obstacles[0].clearance(p)[0]
+    assert counts["built"] == before["built"] + 2
     before = dict(counts)
-    scene_mod.load(out)
+    scene_mod.load(out).obstacles[0].world()
     assert counts["built"] == before["built"]
 
 

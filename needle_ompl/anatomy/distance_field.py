@@ -69,8 +69,8 @@ class DistanceFieldWorld(CollisionWorld):
         self.inv_linear = np.ascontiguousarray(inv[:3, :3])
         self.inv_offset = np.ascontiguousarray(inv[:3, 3])
         self.linear = np.ascontiguousarray(self.affine[:3, :3])
-        D = max_differences(self.sdf) if diffs is None else np.asarray(diffs, float)
-        self.lipschitz = _lipschitz(D, self.inv_linear)
+        self.diffs = max_differences(self.sdf) if diffs is None else np.asarray(diffs, float)
+        self.lipschitz = _lipschitz(self.diffs, self.inv_linear)
 
     @classmethod
     def from_mask(cls, mask: np.ndarray, affine: np.ndarray) -> DistanceFieldWorld:
@@ -107,8 +107,24 @@ class DistanceFieldWorld(CollisionWorld):
 
 def max_differences(sdf: np.ndarray) -> np.ndarray:
     """The largest finite difference D_a of ``sdf`` along each index axis a (3,)."""
-    return np.array([float(np.abs(np.diff(sdf, axis=a)).max()) if sdf.shape[a] > 1 else 0.0
-                     for a in range(3)])
+    return _max_differences(np.ascontiguousarray(sdf, np.float32))
+
+
+@numba.njit(cache=True)
+def _max_differences(sdf: np.ndarray) -> np.ndarray:
+    n0, n1, n2 = sdf.shape
+    out = np.zeros(3)
+    for i in range(n0):
+        for j in range(n1):
+            for k in range(n2):
+                v = sdf[i, j, k]
+                if i + 1 < n0:
+                    out[0] = max(out[0], abs(sdf[i + 1, j, k] - v))
+                if j + 1 < n1:
+                    out[1] = max(out[1], abs(sdf[i, j + 1, k] - v))
+                if k + 1 < n2:
+                    out[2] = max(out[2], abs(sdf[i, j, k + 1] - v))
+    return out
 
 
 def _lipschitz(D: np.ndarray, inv_linear: np.ndarray) -> float:

@@ -56,11 +56,16 @@ class LabelMap:
         return voxel_lookup(self.data, self.affine, points, -1)
 
     def present_labels(self) -> list[int]:
-        """The label values that occur, ascending (one pass, no copy for 8- and 16-bit maps)."""
+        """The label values that occur, ascending (one pass, no copy for 8- and 16-bit maps;
+        computed once per map)."""
+        return list(self._present)
+
+    @functools.cached_property
+    def _present(self) -> tuple[int, ...]:
         if self.data.dtype.itemsize <= 2:
             counts = _label_counts(self.data.ravel(order="K"), 1 << (8 * self.data.dtype.itemsize))
-            return np.flatnonzero(counts).tolist()
-        return np.unique(self.data).tolist()
+            return tuple(np.flatnonzero(counts).tolist())
+        return tuple(np.unique(self.data).tolist())
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World box (low, high) holding every voxel (centres +- half a voxel)."""

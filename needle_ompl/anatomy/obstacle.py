@@ -84,6 +84,7 @@ class SegmentationObstacle(WorldObstacle):
         self.labels = tuple(labels)
         self.reach: Reach | None = None
         self._volumes: dict[str, Any] | None = None
+        self._nonempty: set[str] = set()
 
     # -- where the needle can be ------------------------------------------------------------
 
@@ -128,18 +129,19 @@ class SegmentationObstacle(WorldObstacle):
         seg = self.segmentation
         spacing = seg.spacing
         outer = grow(box, seg.shape, GROWTH / spacing)
-        which = np.zeros(tuple(s.stop - s.start for s in outer), np.uint8)
+        which = None
         for layer in sorted({s.layer for s in self.structures}):
             data = seg.layer(layer, None)
             part = np.asarray(data[outer])
+            if which is None:  # in the layout of the voxels (NIfTI: Fortran), else each op strides
+                which = np.zeros_like(part, np.uint8)
             for i, s in enumerate(self.structures):
                 if s.layer != layer:
                     continue
-                if not np.any(data == s.value):
-                    raise InputError(self.source, self.field + ".labels",
-                                     f"structure {s.name!r} of {self.path} has no voxels")
+                self._require_voxels(s, data)
                 which[(part == s.value) & (which == 0)] = i + 1
             del data, part
+        which = np.ascontiguousarray(which)
         inner = tuple(slice(b.start - o.start, b.stop - o.start) for b, o in zip(box, outer, strict=True))
         if self.representation == "mesh":  # the surface of the box's voxels; no field needed
             return {"which": np.ascontiguousarray(which[inner]), **self._surface(which[inner] > 0, box)}
@@ -207,6 +209,31 @@ class SegmentationObstacle(WorldObstacle):
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
         return self.world().clearance(points)
+
+    def keeps_clear(self, points: np.ndarray, radius: float) -> np.ndarray:
+        """(m,) bool: the ball of ``radius`` around each point meets none of the structures'
+        voxels (:mod:`.ball_voxels`: exact against the voxels, no distance field built)."""
+        from .ball_voxels import balls_clear
+
+        seg = self.segmentation
+        ok = np.ones(np.asarray(points).reshape(-1, 3).shape[0], bool)
+        for layer in sorted({s.layer for s in self.structures}):
+            data = np.asarray(seg.layer(layer, None))
+            mine = [s for s in self.structures if s.layer == layer]
+            for s in mine:
+                self._require_voxels(s, data)
+            values = np.array([s.value for s in mine], np.int64)
+            ok &= balls_clear(data, seg.affine, values, points, radius)
+        return ok
+
+    def _require_voxels(self, structure: Structure, data: np.ndarray) -> None:
+        """InputError unless ``structure`` has a voxel in its layer's ``data`` (checked once)."""
+        if structure.name in self._nonempty or self.segmentation.kind == "label map":
+            return  # (a label map's structures are the labels it holds)
+        if not np.any(data == structure.value):
+            raise InputError(self.source, self.field + ".labels",
+                             f"structure {structure.name!r} of {self.path} has no voxels")
+        self._nonempty.add(structure.name)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"type": "segmentation", "image": self.image, "labels": list(self.labels)}

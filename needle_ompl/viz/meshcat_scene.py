@@ -312,7 +312,7 @@ def build_scene(vis: Any, views: Sequence[PlanView], scene: Scene | None = None,
             swatches += [r for r in rows or () if r not in swatches]
     surface = None
     if skin and opt.show_skin:
-        surface = skin_surface(scene.skin, opt.skin_voxel, scene.source)
+        surface = skin_surface(scene.skin, opt.skin_voxel)
         for name, row in draw_skin(vis["skin"], surface, opt.skin_opacity):
             paths.append(f"/meshcat/skin/{name}")
             swatches.append(row)

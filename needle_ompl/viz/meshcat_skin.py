@@ -11,10 +11,10 @@ transparent, in two switchable nodes under ``skin/``::
                         all the skin would say nothing)
 
 :func:`skin_surface` makes that surface: marching cubes of the body mask
-(``skin.spec.body.mask``) every ~:data:`SKIN_VOXEL` mm
-(:func:`needle_ompl.anatomy.surface.surface_mesh`), open where the image cuts the body (the
-border slices are replicated outward before marching cubes and every face reaching beyond the
-image's outer voxel faces is dropped: there the body goes on, it is not skin). A face belongs to
+(``skin.body.mask``: the body within the needle's reach) every ~:data:`SKIN_VOXEL` mm
+(:func:`needle_ompl.anatomy.surface.surface_mesh`), open where the image or the reach cuts the
+body (the border slices are replicated outward before marching cubes and every face reaching
+beyond the mask's outer voxel faces is dropped: there the body goes on, it is not skin). A face belongs to
 the entry area when its centroid lies within one display voxel of an admissible entry point
 (``skin.points``). Both sides are drawn, so from outside the body its near wall is a light
 veil and its far wall a backdrop that outlines the body behind the anatomy.
@@ -61,12 +61,11 @@ class SkinSurface:
     step: int
 
 
-def skin_surface(skin: Any, voxel: float = SKIN_VOXEL, source: str = "scene") -> SkinSurface:
+def skin_surface(skin: Any, voxel: float = SKIN_VOXEL) -> SkinSurface:
     """The body surface of ``skin`` (a SkinRegion) every ~``voxel`` mm (module docstring)."""
     from scipy.spatial import cKDTree
 
-    body, affine = skin.spec.body.mask(source)
-    affine = np.asarray(affine, float)
+    body, affine = skin.body.mask, np.asarray(skin.body.affine, float)
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     step = max(1, int(round(voxel / float(spacing.min()))))
     pad = 2 * step
