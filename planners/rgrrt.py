@@ -18,6 +18,11 @@ the tree grows from it (so the last piece of a plan may arrive from anywhere); e
 sample on a patch or the skin is first tried as a straight needle from the target (no shaft
 force at all).
 
+On a skin scene the workspace samples are drawn in the body within max_length of the target
+(rejection from the bounds' box), after a first solution half of them about its path (points
+along it spread by :data:`FOCUS_SD`): the skin offers entries everywhere, and the search spends
+its samples where the best way in so far runs. Elsewhere samples are uniform in the bounds.
+
 The tree stays in numpy arrays (:mod:`rgrrt_tree`); OMPL states exist only for the solution.
 Successive ``solve`` calls (the bottleneck driver lowering c_max) keep the tree: nodes above
 the new threshold simply stop being candidates.
@@ -45,6 +50,8 @@ DEFAULT_STEP = 10.0
 DEFAULT_GOAL_BIAS = 0.1
 DEFAULT_ITERATION_LIMIT = 10_000
 RESTART_GROWTH = 1.05
+FOCUS_SD = 10.0
+"""mm: on a skin scene, the spread about the last solution's path of half the workspace samples."""
 _BATCH = 256
 """Samples drawn at a time (one batch per termination check; small, so a first solution is cheap)."""
 
@@ -115,6 +122,7 @@ class RGRRT(ob.Planner):
         self._samples = np.empty((0, 3))
         self._coins = np.empty(0)
         self._k = 0
+        self._focus: np.ndarray | None = None
 
     def _add_root(self) -> None:
         s = self.problem.scene
@@ -136,9 +144,29 @@ class RGRRT(ob.Planner):
         self.attempt_iterations = 0
 
     def _draw(self) -> None:
+        """A batch of workspace samples, uniform in the bounds; on a skin scene uniform in the
+        part of the body within max_length of the target (the only places a needle can be)."""
         s = self.problem.scene
         lo, hi = s.bounds_low, s.bounds_high
-        self._samples = lo + (hi - lo) * self._rng.random((_BATCH, 3))
+        if s.skin is None:
+            self._samples = lo + (hi - lo) * self._rng.random((_BATCH, 3))
+        else:
+            kept: list[np.ndarray] = []
+            count = 0
+            while count < _BATCH:
+                x = lo + (hi - lo) * self._rng.random((4 * _BATCH, 3))
+                if self._focus is not None and self._focus.shape[0] > 1:  # half about the last path
+                    f = self._focus
+                    a = self._rng.integers(f.shape[0] - 1, size=2 * _BATCH)
+                    u = self._rng.random((2 * _BATCH, 1))
+                    x[: 2 * _BATCH] = (f[a] + u * (f[a + 1] - f[a])
+                                       + FOCUS_SD * self._rng.normal(size=(2 * _BATCH, 3)))
+                x = x[np.all((x >= lo) & (x <= hi), axis=1)]
+                x = x[np.linalg.norm(x - s.target, axis=1) <= s.needle.max_length]
+                x = x[s.skin.depth.clearance(x) >= 0.0]
+                kept.append(x)
+                count += x.shape[0]
+            self._samples = self._rng.permutation(np.concatenate(kept))[:_BATCH]
         self._coins = self._rng.random(_BATCH)
         self._k = 0
 
@@ -260,6 +288,8 @@ class RGRRT(ob.Planner):
     def _solution(self, j: int):
         t = self.tree
         ids = t.branch(j)
+        if self.problem.scene.skin is not None:
+            self._focus = t.pos[ids].copy()
         states = [(t.pos[i].copy(), t.rot[i].copy(),
                    Tracks(t.n_rot[i], t.n_norot[i], t.key[i], t.depth[i])) for i in ids]
         controls = [tuple(t.ctrl[i]) for i in ids[1:]]

@@ -24,7 +24,8 @@ Measured per scene: the scene build (``scene from-segmentation`` as a process un
 (``plan --time SEARCH --seed s``, s = 0..SEEDS-1: cost, first solution, peak memory); the grid
 (the brute force a user would otherwise script): the admissible skin points thinned to one per
 GRID-mm cube (the one nearest the cube's centre), each planned as a point insertion (position,
-the inward normal as its cone axis, max_angle 0.35) for GRID_TIME s with seed 0, in WORKERS
+the inward normal as its cone axis, max_angle 0.35; the bounds a point-insertion scene gets:
+the box of insertion and target with a margin, within the image) for GRID_TIME s with seed 0, in WORKERS
 processes. Grid points the needle cannot reach are still planned (a brute force does not
 know). The grid's time is the sum of its plans' budgets. Results: ``OUT/<scene>/grid.jsonl``
 (one line per point; rerunning continues), ``OUT/results.json`` and a table on stdout.
@@ -120,10 +121,13 @@ def grid_points(scene, spacing: float) -> tuple[np.ndarray, np.ndarray]:
 def _plan_point(args) -> dict:
     """One grid point as a point insertion (forked worker)."""
     from needle_ompl.planning import plan, plan_to_dict
+    from needle_ompl.scene import default_bounds
 
     i, p, n, budget = args
+    low, high = default_bounds(p, _SCENE.target)  # as from-segmentation --insertion writes them
     s = dataclasses.replace(_SCENE, skin=None, insertion=p, insertion_tolerance=0.5, insertion_direction=n,
-                            insertion_max_angle=MAX_ANGLE)
+                            insertion_max_angle=MAX_ANGLE, bounds_low=np.maximum(low, _SCENE.bounds_low),
+                            bounds_high=np.minimum(high, _SCENE.bounds_high))
     r = plan(s, "force", "rgrrt", budget, 0)
     cost = plan_to_dict(r)["max_force"] if r.solved else None
     return {"i": i, "point": p.tolist(), "cost": cost}
