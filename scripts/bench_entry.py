@@ -17,7 +17,8 @@ the skin within 0.35 rad of the inward normal, ribs excluded (obstacles), throug
 ``--study RUNS`` also reruns the README's chest-CT study (``experiment scene``, force against
 length planner, RUNS seeds of 10 s, one worker) on the shipped chest-CT scene with its insertion
 patch replaced by the skin (the body from the CT) and its arrival direction freed:
-``OUT/chest_ct_study/``.
+``OUT/chest_ct_study/``; ``results.json`` adds the length ratio over all pairs (the study's own
+ratios leave out the scenes whose force plan is straight: they have no force ratio).
 
 Measured per scene: the scene build (``scene from-segmentation`` as a process under
 ``/usr/bin/time``: wall time and peak memory, the skin surface included); the entry search
@@ -186,7 +187,24 @@ def chest_study(out: Path, runs: int, budget: float) -> dict:
     if folder.exists():
         cmd.append("--resume")
     subprocess.run([CLI, *cmd], check=True, env=ENV)
-    return json.loads((folder / "summary.json").read_text())
+    summary = json.loads((folder / "summary.json").read_text())
+    by: dict[int, dict[str, dict]] = {}
+    for line in (folder / "results.jsonl").read_text().splitlines():
+        rec = json.loads(line)
+        by.setdefault(rec["scene"], {})[rec["objective"]] = rec
+    both = [(r["force"], r["length"]) for r in by.values()
+            if r.get("force", {}).get("solved") and r.get("length", {}).get("solved")]
+    lr = np.array([f["length"] / g["length"] for f, g in both])
+    peaks = np.array([[f["max_force"], g["max_force"]] for f, g in both])
+    summary["all_pairs"] = {  # the length ratio also where the force plan is straight (no force ratio)
+        "pairs": len(both), "length_ratio_median": float(np.median(lr)),
+        "length_ratio_q25_q75": np.percentile(lr, [25, 75]).tolist(), "length_ratio_mean": float(lr.mean()),
+        "length_ratio_sd": float(lr.std()), "force_peak_median": float(np.median(peaks[:, 0])),
+        "length_peak_median": float(np.median(peaks[:, 1])),
+        "length_peak_q75": float(np.percentile(peaks[:, 1], 75)),
+        "length_plans_pressing": int((peaks[:, 1] > 0).sum()),
+        "force_plan_length_median": float(np.median([f["length"] for f, _ in both]))}
+    return summary
 
 
 def main() -> None:

@@ -289,7 +289,8 @@ def test_experiment_lung_runs_the_shipped_chest_ct_scene_from_scratch(tmp_path, 
     out = tmp_path / "study"
     code = main(["experiment", "lung", "--scene", "chest-ct", "--runs", "1", "--time", "0.5",
                  "--workers", "1", "--out", str(out)])
-    assert code == 0 and "1/1 scenes solved by both planners" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert code == 0 and "force planner 1/1, length planner 1/1; 1 with a force ratio" in text, text
     assert (out / "chest_ct" / chest_ct.SCENE_NAME).read_text() == SHIPPED.read_text()
     assert (out / "chest_ct" / chest_ct.SEG_NAME).exists()
     assert main(["experiment", "lung", "--scene", "chest-ct", "--runs", "1", "--time", "0.5",

@@ -197,3 +197,20 @@ def test_a_straight_force_plan_has_no_ratio_and_is_counted_apart():
     s = summarise(recs, 2, 1.0)
     assert s["zero_force"] == 1 and s["force_ratio"]["count"] == 1
     assert s["force_ratio"]["max"] == pytest.approx(3.0) and s["force_ratio"]["min"] == pytest.approx(3.0)
+
+
+def test_the_example_of_a_study_whose_force_plans_are_straight_is_the_median_length_ratio():
+    """Straight force plans (0 mN/mm) have no force ratio: the example falls back to the scene
+    of the median length ratio, and scenes with a pressing force plan take precedence."""
+    from needle_ompl.viz.study_figures import example_record_pair
+
+    def rec(scene, objective, force, length):
+        return {"scene": scene, "objective": objective, "solved": True, "max_force": force, "length": length}
+
+    straight = [r for i, (a, b) in enumerate([(60.0, 60.0), (61.0, 60.0), (63.0, 60.0)])
+                for r in (rec(i, "force", 0.0, a), rec(i, "length", 0.5, b))]
+    f, g = example_record_pair(straight)
+    assert f["scene"] == 1 and g["scene"] == 1
+    pressing = [*straight, rec(7, "force", 1.0, 70.0), rec(7, "length", 3.0, 69.0)]
+    f, _ = example_record_pair(pressing)
+    assert f["scene"] == 7

@@ -69,14 +69,8 @@ def _fill_slices(mask: np.ndarray) -> np.ndarray:
     for s in range(S):
         reached[:] = 0
         top = 0
-        for i in range(H):
-            for j in (0, W - 1):
-                if mask[s, i, j] == 0 and reached[i, j] == 0:
-                    reached[i, j] = 1
-                    si[top], sj[top] = i, j
-                    top += 1
-        for j in range(W):
-            for i in (0, H - 1):
+        for i in range(H):  # the border: whole first and last rows, the ends of the others
+            for j in range(0, W, 1 if i == 0 or i == H - 1 else max(1, W - 1)):
                 if mask[s, i, j] == 0 and reached[i, j] == 0:
                     reached[i, j] = 1
                     si[top], sj[top] = i, j

@@ -115,7 +115,10 @@ def _report(folder: Path, study=None, records=None) -> int:
 
     figures = study_figures(summary, records, lambda index: study_scene(study, index), folder)
     fr, lr = summary["force_ratio"], summary["length_ratio"]
-    line = f"{summary['solved']}/{study.envs} scenes solved by both planners"
+    line = (f"solved: force planner {summary['solved_force']}/{study.envs}, length planner "
+            f"{summary['solved_length']}/{study.envs}; {summary['solved']} with a force ratio")
+    if summary["zero_force"]:
+        line += f" ({summary['zero_force']} straight force plans: no ratio)"
     if fr["count"]:
         line += (f"; force ratio {fr['mean']:.3g} +- {fr['std']:.2g} (median {fr['median']:.3g}, "
                  f"Q {fr['q25']:.3g}-{fr['q75']:.3g}); length ratio {lr['mean']:.5f} +- {lr['std']:.2g} "

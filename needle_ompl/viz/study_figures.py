@@ -65,16 +65,20 @@ def ratio_figure(summary: dict[str, Any], records: Sequence[dict[str, Any]]) -> 
 
 
 def example_record_pair(records: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]] | None:
-    """(force run, length run) of the scene with the median final force ratio."""
+    """(force run, length run) of the scene with the median final force ratio, among the scenes
+    whose force plan presses at all (a straight plan has no ratio); when none does, of the
+    scene with the median length ratio."""
     both = []
     for runs in pairs(records).values():
         f, g = runs.get("force"), runs.get("length")
         if f and g and f.get("solved") and g.get("solved"):
-            both.append((g["max_force"] / f["max_force"], f, g))
+            both.append((f, g))
     if not both:
         return None
-    both.sort(key=lambda x: x[0])
-    _, f, g = both[len(both) // 2]
+    pressing = [(g["max_force"] / f["max_force"], f, g) for f, g in both if f["max_force"] > 0]
+    ranked = pressing or [(f["length"] / g["length"], f, g) for f, g in both]
+    ranked.sort(key=lambda x: x[0])
+    _, f, g = ranked[len(ranked) // 2]
     return f, g
 
 
@@ -91,8 +95,8 @@ def example_figure(records: Sequence[dict[str, Any]], scene) -> Any | None:
              plan_view(g, f"length planner ({g['max_force']:.2f} mN/mm)", colour=PLAN_COLOURS[1],
                        label=f"length planner, {g['max_force']:.2f} mN/mm")]
     fig = projections_figure(views, scene, Markers.from_scene(scene))
-    fig.suptitle(f"{f['scene_name']}: force ratio {g['max_force'] / f['max_force']:.2f}, "
-                 f"length ratio {f['length'] / g['length']:.4f}")
+    ratio = f"{g['max_force'] / f['max_force']:.2f}" if f["max_force"] > 0 else "none (a straight force plan)"
+    fig.suptitle(f"{f['scene_name']}: force ratio {ratio}, length ratio {f['length'] / g['length']:.4f}")
     return fig
 
 
