@@ -5,9 +5,11 @@ reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart),
 (bottleneck cost, mN/mm), ``insertion_force`` (mN), ``shear_depth`` (mm or null), ``length``
 (mm), ``entry`` (where the needle enters: ``point``, ``normal`` the inward skin normal or the
 patch's / cone's axis, null without one, ``angle`` between the needle and it, rad),
-``objective``, ``planner``, ``seed``, ``time_budget``, ``epsilon``, ``trace`` (one entry
-per improved solution: ``time``, ``max_force``, ``length``, ``c_max``), ``needle``,
-``force_model``, ``scene``, ``stats`` and ``closest`` (the closest approach of the centreline to
+``objective``, ``refine`` (whether every solution was refined), ``planner``, ``seed``,
+``time_budget``, ``epsilon``, ``trace`` (one entry per improved solution: ``time``,
+``max_force``, ``length``, ``c_max``, ``refinement``: the objective's cost ``before`` and
+``after`` refinement and its ``time``, null when not refined), ``needle``, ``force_model``,
+``scene``, ``stats`` and ``closest`` (the closest approach of the centreline to
 every obstacle, nearest first: ``obstacle``, ``distance`` mm, ``depth`` mm from the insertion
 point, ``point``; :mod:`needle_ompl.closest`); optionally ``tree`` (RG-RRT's search tree as
 [[x0, y0, z0], [x1, y1, z1]] node-to-parent chords, mm).
@@ -55,6 +57,8 @@ class PlanResult:
     solutions: list[NeedlePath] = field(default_factory=list)
     """Every solution found, in order (each cheaper than the last, or as cheap and shorter);
     ``path`` is the last."""
+    refine: bool = True
+    """Whether every solution was refined (:mod:`needle_ompl.planners.refine`)."""
 
     @property
     def solved(self) -> bool:
@@ -78,8 +82,12 @@ def seed_ompl(seed: int) -> None:
 
 def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_budget: float = 10.0,
          seed: int = 0, epsilon: float = 1e-4, on_solution: Callable[[Any], None] | None = None,
-         planner_options: dict[str, Any] | None = None, keep_tree: bool = False) -> PlanResult:
+         planner_options: dict[str, Any] | None = None, keep_tree: bool = False,
+         refine: bool = True) -> PlanResult:
     """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
+
+    With ``refine`` every solution is refined (:mod:`needle_ompl.planners.refine`) inside
+    the budget.
 
     The budget starts after the setup (problem, collision world, planner, compiled checks),
     whose duration is ``stats["setup_time"]``; ``stats["wall_time"]`` is the search's.
@@ -95,7 +103,8 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     problem = NeedleProblem(scene, objective)
     factory = plugins.planner_factory(planner)
     inner = factory(problem.si, problem, seed=seed, **(planner_options or {}))
-    driver = BottleneckPlanner(problem.si, problem, inner, epsilon, on_solution)
+    driver = BottleneckPlanner(problem.si, problem, inner, epsilon, on_solution,
+                               refine_plans=refine)
     problem.ss.setPlanner(driver)
     problem.ss.setup()  # the planners' setup loads every compiled check (NeedleProblem.warm)
     setup_time = time.perf_counter() - t_setup
@@ -114,7 +123,10 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
     stats = {"setup_time": setup_time, "wall_time": time.perf_counter() - t0,
-             "first_solution_time": driver.first_solution_time, "solutions": len(driver.trace)}
+             "first_solution_time": driver.first_solution_time, "first_solution": driver.first_solution,
+             "solutions": len(driver.trace),
+             "refinements": len(driver.refinements),
+             "refine_time": sum(r.time for r in driver.refinements)}
     stats.update(getattr(inner, "stats", {}))
     tree = getattr(inner, "tree", None)
     edges = None
@@ -122,7 +134,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         child = np.flatnonzero(tree.parent[:tree.n] >= 0)
         edges = np.stack([tree.pos[tree.parent[child]], tree.pos[child]], axis=1)
     return PlanResult(scene, objective, planner, seed, time_budget, epsilon, driver.best_path,
-                      list(driver.trace), stats, stop["interrupted"], edges, list(driver.solutions))
+                      list(driver.trace), stats, stop["interrupted"], edges, list(driver.solutions), refine)
 
 
 def _main_thread() -> bool:
@@ -131,44 +143,52 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def path_fields(s: Scene, p: NeedlePath | None, closest: bool = True) -> dict[str, Any]:
+    """The plan-file fields that follow from the path (module docstring): ``start``,
+    ``segments``, ``points``, the forces, ``length``, ``entry`` and (with ``closest``) the
+    closest approaches; empty or null without a path."""
+    if p is None:
+        out: dict[str, Any] = {"segments": [], "points": [], "max_force": None, "insertion_force": None,
+                               "shear_depth": None, "length": None, "entry": None}
+        return out | ({"closest": []} if closest else {})
+    body = p.to_dict()
+    model = s.force_model
+    out = {
+        "start": body["start"],
+        "segments": body["segments"],
+        "points": p.sample(POINT_SPACING).points.tolist(),
+        "max_force": force.bottleneck_cost(p.curvature, p.length, model, p.tissue),
+        "insertion_force": force.insertion_force(p.curvature, p.length, model, p.tissue),
+        "shear_depth": None if model.f_shear is None
+        else force.shear_depth(p.curvature, p.length, model, model.f_shear, p.tissue),
+        "length": p.total_length,
+        "entry": region_of(s).entry(p.start_position, p.start_rotation[:, 2]),
+    }
+    if closest:
+        out["closest"] = [a.to_dict() for a in closest_approaches(p, s.obstacles)]
+    return out
+
+
 def plan_to_dict(result: PlanResult, closest: bool = True) -> dict[str, Any]:
     """The plan-file form of a result (without ``closest``: no closest approaches, for callers
     that keep only the costs)."""
     s = result.scene
     out: dict[str, Any] = {"format": PLAN_FORMAT, "version": FORMAT_VERSION}
-    if result.path is not None:
-        body = result.path.to_dict()
-        out["start"] = body["start"]
-        out["segments"] = body["segments"]
-        p = result.path
-        model = s.force_model
-        points = p.sample(POINT_SPACING).points
-        out.update({
-            "points": points.tolist(),
-            "max_force": force.bottleneck_cost(p.curvature, p.length, model, p.tissue),
-            "insertion_force": force.insertion_force(p.curvature, p.length, model, p.tissue),
-            "shear_depth": None if model.f_shear is None
-            else force.shear_depth(p.curvature, p.length, model, model.f_shear, p.tissue),
-            "length": p.total_length,
-            "entry": region_of(s).entry(p.start_position, p.start_rotation[:, 2]),
-        })
-        if closest:
-            out["closest"] = [a.to_dict() for a in closest_approaches(p, s.obstacles)]
-    else:
-        out.update({"segments": [], "points": [], "max_force": None, "insertion_force": None,
-                    "shear_depth": None, "length": None, "entry": None})
-        if closest:
-            out["closest"] = []
+    out.update(path_fields(s, result.path, closest))
     out.update({
         "solved": result.solved,
         "objective": result.objective,
+        "refine": result.refine,
         "planner": result.planner,
         "seed": result.seed,
         "time_budget": result.time_budget,
         "epsilon": result.epsilon,
         "interrupted": result.interrupted,
         "trace": [{"time": e.time, "max_force": e.max_force, "length": e.length,
-                   "c_max": None if math.isinf(e.c_max) else e.c_max} for e in result.trace],
+                   "c_max": None if math.isinf(e.c_max) else e.c_max,
+                   "refinement": None if e.sampled_cost is None else
+                   {"before": e.sampled_cost, "after": e.objective_cost, "time": e.refine_time}}
+                  for e in result.trace],
         "needle": {"kappa_max": s.needle.kappa_max, "diameter": s.needle.diameter,
                    "clearance": s.needle.clearance, "max_length": s.needle.max_length},
         "force_model": s.force_model.to_dict(),

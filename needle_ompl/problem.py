@@ -224,6 +224,19 @@ class NeedleProblem:
             path.append(st, c, float(ell))
         return path
 
+    def control_path_of(self, path: NeedlePath) -> oc.PathControl:
+        """The OMPL PathControl (target first, tracks in every state) of a forward plan."""
+        frames = path.frames()
+        t = Tracks()
+        states = [(frames[-1][0], frames[-1][1], t)]
+        controls = []
+        for i in range(path.n_segments - 1, -1, -1):
+            k, phi, ell = float(path.curvature[i]), float(path.bend_angle[i]), float(path.length[i])
+            t = self.tracks_after(t, *frames[i + 1], k, phi, ell)
+            states.append((frames[i][0], frames[i][1], t))
+            controls.append((k, phi, ell))
+        return self.control_path(states, controls)
+
     def finish(self, path: oc.PathControl) -> oc.PathControl:
         """Append the exact connection arc to an OMPL path that ends in the goal region."""
         p, R, t = read_state(path.getState(path.getStateCount() - 1))

@@ -6,6 +6,13 @@
         c_max <- C(pi) / (1 + eps)
         report pi
 
+With refinement on (``refine_plans``) each solution is first handed to
+:func:`refine.refine` (the local optimiser, outside the search like OMPL's PathSimplifier):
+the refined plan is the one reported and its cost sets c_max at once; the search then prunes
+at :data:`RELAX` times it (a sampled plan costs more than its refined self). Once there is a
+best plan, the search runs in slices, and between two slices one polishing round refines the
+best plan with more segments (:meth:`BottleneckPlanner._polish`).
+
 At a cost of 0 (a straight needle: no shaft force) c_max stays 0 and the search goes on for
 shorter plans of the same cost: a tie replaces the best plan only when it is shorter.
 Every improved solution is added to this planner's problem definition and to ``trace``
@@ -31,31 +38,48 @@ from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem, path_cost_value
 from needle_ompl.space import read_state
 
+from .refine import MAX_ROUNDS_MORE, STALL_TOL, ZERO_COST, Refinement, more_segments, refine, split_segments
+
 DEFAULT_EPSILON = 1e-4
+SLICE_ITERATIONS = 10_000
+"""RG-RRT iterations between two polishing rounds of the best plan (some 0.1 s)."""
+SLICE_SECONDS = 0.1
+RELAX = {"force": 1.25, "length": 1.01}
+"""With refinement: the search prunes at this multiple of the best refined cost (a sampled
+force plan costs some 20-40 % more than its refined self, so pruning at the refined cost
+would starve the search of the plans whose refinements beat it; sampled length plans are
+within a fraction of a percent of theirs)."""
 
 
 @dataclass(frozen=True)
 class TraceEntry:
-    """One improved solution: seconds since start, bottleneck force (mN/mm), length (mm)."""
+    """One improved solution: seconds since start, bottleneck force (mN/mm), length (mm), the
+    c_max it was found under, its objective cost and, when refined, the cost the search found
+    (``sampled_cost``, objective units) and the seconds refinement took."""
 
     time: float
     max_force: float
     length: float
     c_max: float
     objective_cost: float
+    sampled_cost: float | None = None
+    refine_time: float = 0.0
 
 
 class BottleneckPlanner(ob.Planner):
     """Algorithm 1 around ``inner`` (RG-RRT or an OMPL control planner)."""
 
     def __init__(self, si, problem: NeedleProblem, inner: ob.Planner, epsilon: float = DEFAULT_EPSILON,
-                 on_solution: Callable[[TraceEntry], None] | None = None, name: str | None = None) -> None:
+                 on_solution: Callable[[TraceEntry], None] | None = None, name: str | None = None,
+                 refine_plans: bool = True, relax: float | None = None) -> None:
         super().__init__(si, name or f"Bottleneck[{inner.getName()}]")
         if not epsilon > 0:
             raise ValueError("epsilon must be positive")
         self.problem = weakref.proxy(problem)
         self.inner = inner
         self.epsilon = float(epsilon)
+        self.refine_plans = bool(refine_plans)
+        self.relax = RELAX[problem.objective_name] if relax is None else float(relax)
         self.on_solution = on_solution
         self.trace: list[TraceEntry] = []
         self.best_path: NeedlePath | None = None
@@ -63,6 +87,10 @@ class BottleneckPlanner(ob.Planner):
         """Every solution of the search, in the order found (each cheaper than the last, or as
         cheap and shorter)."""
         self.first_solution_time: float | None = None
+        self.first_solution: dict[str, float] | None = None
+        """The search's first solution before refinement: its ``max_force`` and ``length``."""
+        self.refinements: list[Refinement] = []
+        """Every refinement run (of every solution the search returned), in order."""
         self._keeps_tree = hasattr(inner, "tree")
         self._pdef: ob.ProblemDefinition | None = None
 
@@ -81,6 +109,8 @@ class BottleneckPlanner(ob.Planner):
         self.best_path = None
         self.solutions = []
         self.first_solution_time = None
+        self.first_solution = None
+        self.refinements = []
 
     def _prepare_inner(self) -> ob.ProblemDefinition:
         if self._pdef is None:
@@ -105,13 +135,18 @@ class BottleneckPlanner(ob.Planner):
         prob.threshold.value = math.inf
         pdef = self._prepare_inner()
         pdef.clearSolutionPaths()
-        t0 = time.perf_counter()  # like ompl.tools.Benchmark, time the search, not the setup
+        self._t0 = time.perf_counter()  # like ompl.tools.Benchmark, time the search, not the setup
+        self._polish_level = 0
         solved = False
         while not ptc.eval():
-            self.inner.solve(ptc)
+            sliced = self._polishing()
+            self.inner.solve(self._slice(ptc) if sliced else ptc)
             if not pdef.hasExactSolution():
+                if sliced and not ptc.eval():
+                    solved |= self._polish()
+                    continue
                 break
-            found = time.perf_counter() - t0  # when the inner planner had it, before bookkeeping
+            found = time.perf_counter() - self._t0  # when the inner planner had it, before bookkeeping
             path = prob.finish(type(pdef.getSolutionPath())(pdef.getSolutionPath()))
             cost = path_cost_value(path)
             pdef.clearSolutionPaths()
@@ -120,26 +155,85 @@ class BottleneckPlanner(ob.Planner):
             if not cost <= prob.threshold.value or not _reaches_insertion(prob, path):
                 continue
             needle_path = prob.path_from_control(path)
-            if self.trace and not (cost < self.trace[-1].objective_cost
-                                   or needle_path.total_length < self.best_path.total_length):
-                continue  # a tie (the threshold stays at a cost of 0) only counts when shorter
-            entry = TraceEntry(found,
-                               force.bottleneck_cost(needle_path.curvature, needle_path.length, prob.params,
-                                                     needle_path.tissue),
-                               needle_path.total_length, prob.threshold.value, cost)
-            self.trace.append(entry)
-            self.best_path = needle_path
-            self.solutions.append(needle_path)
-            if self.first_solution_time is None:
-                self.first_solution_time = entry.time
-            self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
-            solved = True
-            if self.on_solution is not None:
-                self.on_solution(entry)
-            prob.threshold.value = cost / (1.0 + self.epsilon)
+            if self.first_solution_time is None:  # the search's own first solution, as found
+                self.first_solution_time = found
+                self.first_solution = {"max_force": _max_force(prob, needle_path),
+                                       "length": needle_path.total_length}
+            sampled, spent = None, 0.0
+            if self.refine_plans and cost > ZERO_COST:
+                r = refine(prob, needle_path)
+                sampled, spent = cost, r.time
+                self.refinements.append(r)
+                if r.improved:
+                    needle_path, cost = r.path, r.after
+                    path = None
+                found = time.perf_counter() - self._t0
+            if self._accept(needle_path, path, cost, found, sampled, spent):
+                solved = True
+                self._polish_level = 0
         if solved:
             return ob.PlannerStatus(ob.PlannerStatus.EXACT_SOLUTION)
         return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
+
+    def _accept(self, needle_path: NeedlePath, path, cost: float, found: float, sampled: float | None,
+                spent: float) -> bool:
+        """Report a plan if it is cheaper than the best (or as cheap and shorter) and lower
+        c_max; ``path`` is its OMPL form (None: made from ``needle_path``)."""
+        prob = self.problem
+        if self.trace and not (cost < self.trace[-1].objective_cost
+                               or (cost <= self.trace[-1].objective_cost
+                                   and needle_path.total_length < self.best_path.total_length)):
+            return False  # not cheaper; a tie (at a cost of 0) only counts when shorter
+        entry = TraceEntry(found, _max_force(prob, needle_path), needle_path.total_length,
+                           prob.threshold.value, cost, sampled, spent)
+        self.trace.append(entry)
+        self.best_path = needle_path
+        self.solutions.append(needle_path)
+        path = prob.control_path_of(needle_path) if path is None else path
+        self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
+        if self.on_solution is not None:
+            self.on_solution(entry)
+        prob.threshold.value = cost * (self.relax if self.refine_plans else 1.0) / (1.0 + self.epsilon)
+        return True
+
+    # -- polishing the best plan between slices of search ------------------------------------
+
+    def _polishing(self) -> bool:
+        """Whether the search runs in slices with polishing rounds of the best plan between:
+        with refinement, a best plan of positive cost, and rounds left (:meth:`_polish`)."""
+        return (self.refine_plans and self.best_path is not None and self.trace[-1].objective_cost > ZERO_COST
+                and self._polish_level <= MAX_ROUNDS_MORE)
+
+    def _slice(self, ptc) -> ob.PlannerTerminationCondition:
+        """``ptc`` or the end of one slice: :data:`SLICE_ITERATIONS` of RG-RRT's iterations
+        (so a budget in iterations gives one plan), or :data:`SLICE_SECONDS` of another planner."""
+        stats = getattr(self.inner, "stats", None)
+        if stats is not None and "iterations" in stats:
+            start = stats["iterations"]
+            return ob.PlannerTerminationCondition(
+                lambda: ptc.eval() or stats["iterations"] - start >= SLICE_ITERATIONS)
+        end = time.perf_counter() + SLICE_SECONDS
+        return ob.PlannerTerminationCondition(lambda: ptc.eval() or time.perf_counter() >= end)
+
+    def _polish(self) -> bool:
+        """One polishing round: the best plan with more segments the more rounds since its
+        last gain (:func:`refine.more_segments`, its longest halved), refined; reported if it gains more
+        than STALL_TOL. After MAX_ROUNDS_MORE rounds without a gain, no more until a new best."""
+        prob = self.problem
+        best, cost = self.best_path, self.trace[-1].objective_cost
+        self._polish_level += 1
+        start = best if best.tissue is not None else split_segments(
+            best, more_segments(best.n_segments, self._polish_level))
+        r = refine(prob, start)
+        self.refinements.append(r)
+        if not r.after < cost * (1.0 - STALL_TOL):
+            return False
+        self._polish_level = 0
+        return self._accept(r.path, None, r.after, time.perf_counter() - self._t0, cost, r.time)
+
+
+def _max_force(prob: NeedleProblem, path: NeedlePath) -> float:
+    return force.bottleneck_cost(path.curvature, path.length, prob.params, path.tissue)
 
 
 def _reaches_insertion(prob: NeedleProblem, path) -> bool:

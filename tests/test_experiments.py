@@ -56,8 +56,9 @@ def test_study_summary_matches_an_independent_recount(tmp_path):
                 costs = [e["max_force"] if r["objective"] == "force" else e["length"] for e in r["trace"]]
                 assert all(b < a for a, b in zip(costs, costs[1:], strict=False))
         if f["solved"] and g["solved"]:
-            # same seed -> same first solution (the paper's protocol)
-            assert f["trace"][0]["max_force"] == pytest.approx(g["trace"][0]["max_force"], rel=1e-12)
+            # same seed -> same first solution (the paper's protocol), as the search found it
+            assert f["stats"]["first_solution"] == g["stats"]["first_solution"]
+            assert f["stats"]["first_solution"]["max_force"] == f["trace"][0]["refinement"]["before"]
             fr.append(g["max_force"] / f["max_force"])
             lr.append(f["length"] / g["length"])
     summary = json.loads((out / "summary.json").read_text())

@@ -67,8 +67,9 @@ def test_force_and_length_planners_share_the_first_solution():
     scene = scene_mod.load(DEFAULT)
     a = planning.plan(scene, "force", "rgrrt", 0.5, seed=11)
     b = planning.plan(scene, "length", "rgrrt", 0.5, seed=11)
-    assert a.trace[0].max_force == b.trace[0].max_force
-    assert a.trace[0].length == b.trace[0].length
+    assert a.stats["first_solution"] == b.stats["first_solution"]  # as the search found it
+    assert a.trace[0].sampled_cost == a.stats["first_solution"]["max_force"]
+    assert b.trace[0].sampled_cost == b.stats["first_solution"]["length"]
 
 
 def test_same_seed_same_plan(tmp_path):

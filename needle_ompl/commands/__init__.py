@@ -17,6 +17,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("plan_cmd",
              "plan a needle insertion on a scene (backward RG-RRT or an OMPL planner, Algorithm 1)"),
     "plot": ("plot_cmd", "write figures of plans: force profiles, cost versus time, projections (PNG, PDF)"),
+    "refine": ("refine_cmd", "locally optimise a plan's arcs (curvatures, bend angles, lengths) for its "
+               "cost, keeping it valid"),
     "risk": ("risk_cmd", "the distribution of a plan's executed peak shaft force under needle and sensing "
              "noise: CVaR, P(damage), P(contact), target error"),
     "scene": ("scene_cmd", "generate a scene file (random-spheres, from-segmentation, lung-phantom, "

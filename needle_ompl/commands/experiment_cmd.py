@@ -34,6 +34,8 @@ def _common(p: argparse.ArgumentParser, count: str) -> None:
     where.add_argument("--scheduler", metavar="ADDRESS", help="dask.distributed scheduler address")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--resume", action="store_true", help="continue the study in DIR")
+    p.add_argument("--no-refine", dest="refine", action="store_false",
+                   help="plan without refining solutions (the paper's planner)")
     p.add_argument("--risk", action="store_true",
                    help="a third arm: the risk objective (force plans ranked by executed CVaR90 under "
                    "the README's noise; its ranking time is not in --time)")
@@ -86,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--workers", "", f"must be >= 1, got {args.workers}")
     if args.study == "spheres":
         study = Study("spheres", args.envs, args.time, args.seed, args.planner, args.epsilon,
-                      protocol=protocol_from_args(args).changes(), risk=args.risk)
+                      protocol=protocol_from_args(args).changes(), risk=args.risk, refine=args.refine)
     else:
         scene = args.scene if args.study == "scene" else (args.scene or default_lung_scene())
         if args.study == "lung" and args.scene == CHEST_CT:
@@ -94,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         if not Path(scene).is_file():
             raise InputError(scene, "", "scene file not found")
         study = Study("scene", args.runs, args.time, args.seed, args.planner, args.epsilon,
-                      str(Path(scene).resolve()), risk=args.risk)
+                      str(Path(scene).resolve()), risk=args.risk, refine=args.refine)
     out = Path(args.out)
     records = run_study(study, out, resume=args.resume, workers=args.workers, scheduler=args.scheduler)
     return _report(out, study, records)

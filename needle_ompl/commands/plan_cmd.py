@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inner planner: rgrrt (default), ompl-rrt, ompl-est, ompl-kpiece")
     parser.add_argument("--time", type=float, default=10.0, metavar="SECONDS", help="time budget")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--no-refine", dest="refine", action="store_false",
+                        help="report the search's plans as found (the paper's planner), without "
+                        "locally refining each (see `needle-ompl refine`)")
     parser.add_argument("--epsilon", type=float, default=1e-4, help="threshold factor: c_max = C/(1+eps)")
     parser.add_argument("--out", metavar="PLAN.json", help="write the plan here")
     parser.add_argument("--view", action="store_true", help="open the viewer on the result")
@@ -89,9 +92,9 @@ def run(args: argparse.Namespace) -> int:
 
             noise = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
             return plan_for_risk(current, args.planner, args.time, args.seed, args.epsilon, noise, args.alpha,
-                                 on_solution=show, keep_tree=args.tree)
+                                 on_solution=show, keep_tree=args.tree, refine=args.refine)
         return planning.plan(current, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
-                             keep_tree=args.tree)
+                             keep_tree=args.tree, refine=args.refine)
 
     if args.alternatives > 1:
         from ..alternatives import alternatives
@@ -141,6 +144,12 @@ def _report(scene, result, plan, args: argparse.Namespace, load_time: float, ran
         if scene.skin is not None and entry.get("point") is not None:
             x, y, z = entry["point"]
             where = f", entry ({x:.1f}, {y:.1f}, {z:.1f}) at {entry['angle']:.3f} rad to the normal"
+        refined = [e for e in result.trace if e.sampled_cost is not None]
+        if refined:
+            last = refined[-1]
+            unit = "mm" if result.objective == "length" else "mN/mm"
+            where += (f", refined {last.sampled_cost:.4g} -> {last.objective_cost:.4g} {unit}"
+                      f" ({result.stats['refinements']} refinements, {result.stats['refine_time']:.3f} s)")
         print(f"solved {head}: max force {plan['max_force']:.4g} mN/mm, "
               f"length {plan['length']:.2f} mm{where}, "
               f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"

@@ -58,6 +58,8 @@ class Study:
     """Sphere-protocol choices that differ from the default (``spheres`` studies); None: default."""
     risk: bool = False
     """A third arm: the risk objective (:mod:`needle_ompl.simulation.risk_plan`, its default noise)."""
+    refine: bool = True
+    """Every solution refined (:mod:`needle_ompl.planners.refine`); False: the paper's planner."""
 
     def objectives(self) -> tuple[str, ...]:
         return (*OBJECTIVES, "risk") if self.risk else OBJECTIVES
@@ -133,9 +135,9 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
     if objective == "risk":
         from ..simulation.risk_plan import plan_for_risk
 
-        result = plan_for_risk(scene, study.planner, study.time, seed, study.epsilon)
+        result = plan_for_risk(scene, study.planner, study.time, seed, study.epsilon, refine=study.refine)
     else:
-        result = plan(scene, objective, study.planner, study.time, seed, study.epsilon)
+        result = plan(scene, objective, study.planner, study.time, seed, study.epsilon, refine=study.refine)
     body = plan_to_dict(result, closest=False)
     keep = ("solved", "max_force", "length", "insertion_force", "shear_depth", "trace", "start",
             "segments", "stats", "interrupted", "needle", "force_model")
@@ -187,6 +189,7 @@ def load_study(folder: Path) -> tuple[Study, list[dict[str, Any]]]:
     if obj.get("format") != STUDY_FORMAT:
         raise InputError(str(spec), "format", f"expected {STUDY_FORMAT!r}")
     fields = {k: obj[k] for k in Study.__dataclass_fields__ if k in obj}
+    fields.setdefault("refine", False)  # studies from before refinement ran without it
     return Study(**fields), study_results(folder).read()
 
 

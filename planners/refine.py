@@ -1,0 +1,353 @@
+"""Local refinement of a found plan: its arcs moved to lower the cost, the plan kept valid.
+
+The counterpart of OMPL's ``PathSimplifier`` for this problem, and like it outside the
+planner: :func:`refine` takes a plan (a NeedlePath of a :class:`NeedleProblem`) and returns a
+plan at least as good. The arcs' curvatures, bend angles and lengths are the variables of the
+program of :mod:`refine_chain` (the last arc follows from the others, so the plan starts
+exactly on the insertion region and ends exactly at the target pose), solved by SLSQP:
+
+    min t   subject to   t >= F_i(theta) / c0 (every bottleneck term),  g(theta) >= 0,
+
+or min L(theta) / c0 for the length objective. A plan of fewer than :data:`MIN_SEGMENTS`
+segments has its longest ones halved first (the same curve, more freedom). With the double
+model a segment's type (rotating, both, non-rotating) is held fixed while solving; a segment
+that ends on the edge of its band is then moved into the neighbouring band and the program
+solved again, kept if cheaper. Every candidate is checked by the planner's own tests
+(:func:`plan_valid`: curvature, length, the target pose, the insertion region and its cone,
+bounds, the body side and collision of every arc at 0.5 mm with the planner's margin) and its
+cost taken from the force model's own bottleneck routine (in heterogeneous tissue after
+cutting it at the tissue's changes); a candidate that fails or is not cheaper is dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from needle_ompl import force
+from needle_ompl.collision import CHECK_SPACING
+from needle_ompl.path import NeedlePath
+from needle_ompl.problem import NeedleProblem
+
+from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band
+
+MIN_SEGMENTS = 4
+ZERO_COST = 1e-9
+"""A plan this cheap (a straight needle up to round-off, mN/mm) is left as it is."""
+MAX_ITERATIONS = 100
+"""SLSQP iterations per solve."""
+STALL = 5
+STALL_TOL = 1e-5
+MAX_SOLVES = 3
+"""Solves per refinement (the segment types as given, all of both types, then types next to
+those of each cheaper result)."""
+NEAR_EDGE = 0.02
+"""A segment this close (/ kappa_max) to the edge of its type's band is tried in the next."""
+MORE_SEGMENTS = 1.5
+"""Each round without a gain multiplies the segment count by this (at least two more)."""
+MAX_ROUNDS_MORE = 3
+FTOL = 1e-8
+"""SLSQP's tolerance on the scaled objective (cost / the input plan's cost)."""
+FEASIBLE = -1e-4
+"""Largest constraint violation of an iterate counted as feasible (the final check decides)."""
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """What one refinement did: the plan (the input if nothing better was found), the cost
+    before and after (objective units: mN/mm or mm), seconds, program evaluations."""
+
+    path: NeedlePath
+    before: float
+    after: float
+    time: float
+    evaluations: int
+
+    @property
+    def improved(self) -> bool:
+        return self.after < self.before
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {"before": self.before, "after": self.after, "time": self.time,
+                "evaluations": self.evaluations}
+
+
+def plan_cost(problem: NeedleProblem, path: NeedlePath) -> float:
+    """The objective's cost of a plan: insertion length (mm) or bottleneck force (mN/mm)."""
+    if problem.length_cost:
+        return path.total_length
+    return force.bottleneck_cost(path.curvature, path.length, problem.params, path.tissue)
+
+
+def plan_valid(problem: NeedleProblem, path: NeedlePath, tolerance: float = 1e-6) -> bool:
+    """The plan passes every check of :func:`plan_fault`."""
+    return plan_fault(problem, path, tolerance) is None
+
+
+def plan_fault(problem: NeedleProblem, path: NeedlePath, tolerance: float = 1e-6) -> str | None:
+    """The first of the planner's checks a whole plan fails, None if it passes them all:
+    every curvature in [0, kappa_max], lengths >= 0 and in total <= max_length; the tip at the
+    target (within ``tolerance`` mm) with the scene's arrival direction or within its cone;
+    the base on the insertion region, entering admissibly; every arc inside the bounds and
+    the body, and collision-free at <= 0.5 mm with the tube radius plus the planner's margin."""
+    s = problem.scene
+    kmax = s.needle.kappa_max
+    if path.n_segments == 0:
+        return "the plan has no segment"
+    if np.any(path.length < 0.0) or path.total_length > s.needle.max_length + 1e-9:
+        return "a negative segment length or an insertion longer than max_length"
+    if np.any(path.curvature < 0.0) or np.any(path.curvature > kmax * (1.0 + 1e-12)):
+        return "a curvature outside [0, kappa_max]"
+    frames = path.frames()
+    p_end, R_end = frames[-1]
+    if float(np.linalg.norm(p_end - s.target)) > tolerance:
+        return "the tip is not at the target"
+    axis, cos_max = problem.target_cone
+    if not problem.free_target_direction:
+        if float(R_end[:, 2] @ problem.target_rotation[:, 2]) < 1.0 - 1e-9:
+            return "the tip does not arrive along the target direction"
+    elif float(R_end[:, 2] @ axis) < cos_max - 1e-12:
+        return "the tip arrives outside the target cone"
+    region = problem.region
+    p0, R0 = frames[0]
+    if region.distance(p0) > tolerance:
+        return "the base is not on the insertion region"
+    if not region.admits(p0, R0[:, 2]):
+        return "the needle enters outside the insertion cone"
+    for i, ((p, R), k, phi, ell) in enumerate(zip(frames[:-1], path.curvature, path.bend_angle, path.length,
+                                                  strict=True)):
+        k, phi, ell = float(k), float(phi), float(ell)
+        if not problem.in_bounds(p) or not region.inside(p):
+            return f"segment {i} starts outside the bounds or the body"
+        if ell > 0.0 and not region.arc_inside(p, R, k, phi, ell):
+            return f"segment {i} leaves the body"
+        if ell > 0.0 and not problem.world.arc_free(p, R, k, phi, ell, problem.radius, CHECK_SPACING):
+            return f"segment {i} collides"
+    return None if problem.in_bounds(p_end) else "the tip is outside the bounds"
+
+
+def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = None,
+           max_solves: int = MAX_SOLVES, max_iterations: int = MAX_ITERATIONS) -> Refinement:
+    """The cheapest valid plan found near ``path`` (module docstring) in at most
+    ``max_solves`` solves of at most ``max_iterations`` SLSQP iterations each, stopping early
+    at ``time_limit`` seconds if given (without one the result depends on the input alone);
+    ``path`` itself when none is cheaper. A ``path`` that fails :func:`plan_valid` (one of
+    OMPL's planners ends within the insertion tolerance) is replaced by any valid result."""
+    t0 = time.perf_counter()
+    deadline = math.inf if time_limit is None else t0 + time_limit
+    solves = 0
+    best, before = path, plan_cost(problem, path)
+    cost = before if plan_valid(problem, path) else math.inf
+    evaluations = 0
+    if before > ZERO_COST and path.n_segments > 0:
+        start = split_segments(path, MIN_SEGMENTS) if path.tissue is None else path
+        program = ChainProgram(problem, start)
+        tried: set[tuple[tuple[float, float], ...]] = set()
+        queue = [program]
+        if program.typed:  # and every segment both rotating and not, the widest band
+            queue.append(ChainProgram(problem, start, [both_band(program.kappa_max)] * program.n_seg))
+        while queue and solves < max_solves and time.perf_counter() < deadline:
+            program = queue.pop(0)
+            key = tuple((b.low, b.high) for b in program.bands)
+            if key in tried:
+                continue
+            tried.add(key)
+            program.c0 = min(cost, before)
+            theta = _solve(program, deadline, max_iterations)
+            solves += 1
+            evaluations += program.evaluations
+            if theta is None:
+                continue
+            candidate = _finished(problem, program.path_of(theta))
+            if not plan_valid(problem, candidate) and time.perf_counter() < deadline:
+                # a segment that grew is sampled too sparsely: solve again sampled at its length
+                again = ChainProgram(problem, candidate, _bands_of(program, candidate))
+                again.c0 = program.c0
+                theta = _solve(again, deadline, max_iterations)
+                evaluations += again.evaluations
+                if theta is None:
+                    continue
+                program, candidate = again, _finished(problem, again.path_of(theta))
+            c = plan_cost(problem, candidate)
+            if c < cost and plan_valid(problem, candidate):
+                best, cost = candidate, c
+                if best.n_segments == program.n_seg:
+                    queue = [ChainProgram(problem, best, bands)
+                             for bands in _neighbour_bands(program, theta)] + queue
+    after = cost if best is not path else before
+    return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
+
+
+def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float) -> Refinement:
+    """Rounds of :func:`refine` for up to ``time_limit`` seconds, each from the last result;
+    a round that gains less than :data:`STALL_TOL` is followed by one with more segments
+    (:func:`more_segments`, the longest halved), up to :data:`MAX_ROUNDS_MORE` such rounds in
+    a row."""
+    t0 = time.perf_counter()
+    before = plan_cost(problem, path)
+    current, evaluations, more = path, 0, 0
+    while more <= MAX_ROUNDS_MORE:
+        left = time_limit - (time.perf_counter() - t0)
+        if left <= 0.0:
+            break
+        start = current if more == 0 or current.tissue is not None else split_segments(
+            current, more_segments(current.n_segments, more))
+        r = refine(problem, start, left)
+        evaluations += r.evaluations
+        gained = r.improved and r.after < r.before * (1.0 - STALL_TOL)
+        if r.improved or not plan_valid(problem, current):
+            current = r.path
+        more = 0 if gained else more + 1
+    after = plan_cost(problem, current) if current is not path else before
+    return Refinement(current, before, after, time.perf_counter() - t0, evaluations)
+
+
+def _solve(program: ChainProgram, deadline: float, max_iterations: int) -> np.ndarray | None:
+    """SLSQP on the program from its start: of the iterates that meet the constraints g >= 0
+    (the epigraph rows need not hold: an iterate's cost is its largest term), the cheapest;
+    None if none does. Stops after ``max_iterations``, after :data:`STALL` feasible iterates
+    that lower that cost by less than :data:`STALL_TOL` (relative), or at ``deadline``."""
+    n = program.n_theta
+    if n == 0:  # one arc to a fixed pose: nothing to move
+        return None
+    scale = program.scale
+    epigraph = not program.length_objective
+    values: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    jacobians: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def value(x):
+        key = x[:n].tobytes()
+        if key not in values:
+            if len(values) > 16:
+                values.clear()
+            F, g = program.evaluate(x[None, :n] * scale)
+            values[key] = (F[0], g[0])
+        return values[key]
+
+    def jacobian(x):
+        key = x[:n].tobytes()
+        if key not in jacobians:
+            jacobians.clear()
+            jacobians[key] = program.jacobians(x[:n] * scale, *value(x))
+        return jacobians[key]
+
+    if epigraph:
+        unit = np.zeros(n + 1)
+        unit[-1] = 1.0
+
+        def objective(x):
+            return x[-1]
+
+        def objective_jac(x):  # noqa: ARG001 - the epigraph objective is t
+            return unit
+
+        def constraints(x):
+            F, g = value(x)
+            return np.concatenate([x[-1] - F, g])
+
+        def constraints_jac(x):
+            dF, dg = jacobian(x)
+            return np.vstack([np.hstack([-dF, np.ones((dF.shape[0], 1))]),
+                              np.hstack([dg, np.zeros((dg.shape[0], 1))])])
+    else:
+        def objective(x):
+            return value(x)[0][0]
+
+        def objective_jac(x):
+            return jacobian(x)[0][0]
+
+        def constraints(x):
+            return value(x)[1]
+
+        def constraints_jac(x):
+            return jacobian(x)[1]
+
+    x0 = program.theta0 / scale
+    if epigraph:
+        F0, _ = value(x0)
+        x0 = np.append(x0, float(F0.max()) if F0.size else 0.0)
+    bounds = program.scaled_bounds() + ([(0.0, None)] if epigraph else [])
+    best: dict[str, object] = {"value": np.inf, "x": None, "since": None}
+
+    def note(x) -> None:  # the cheapest iterate by its true cost (max F, not t) among the feasible
+        F, g = value(x)
+        cost = (F.max() if F.size else 0.0) if epigraph else F[0]
+        if not (g.size == 0 or g.min() >= FEASIBLE):
+            return
+        if best["since"] is not None:
+            best["since"] += 1
+        if cost < best["value"]:
+            if best["x"] is not None and cost < best["value"] * (1.0 - STALL_TOL):
+                best["since"] = 0  # counting feasible iterates from the first improvement on the start
+            best.update(x=x.copy(), value=cost)
+
+    note(x0)
+
+    def callback(intermediate_result):
+        note(intermediate_result.x)
+        if (best["since"] or 0) >= STALL or time.perf_counter() > deadline:
+            raise StopIteration
+
+    res = minimize(objective, x0, jac=objective_jac, method="SLSQP", bounds=bounds,
+                   constraints=[{"type": "ineq", "fun": constraints, "jac": constraints_jac}],
+                   callback=callback, options={"maxiter": max_iterations, "ftol": FTOL})
+    note(res.x)
+    return None if best["x"] is None else np.asarray(best["x"])[:n] * scale
+
+
+def more_segments(n: int, level: int) -> int:
+    """The segment count after ``level`` rounds without a gain: n MORE_SEGMENTS^level, at
+    least n + 2 level."""
+    return max(n + 2 * level, math.ceil(n * MORE_SEGMENTS**level))
+
+
+def split_segments(path: NeedlePath, count: int) -> NeedlePath:
+    """The same curve with its longest segments halved until it has ``count`` segments."""
+    kap, phi, ell = list(path.curvature), list(path.bend_angle), list(path.length)
+    while len(ell) < count:
+        i = int(np.argmax(ell))
+        kap.insert(i, kap[i])
+        phi.insert(i, phi[i])
+        ell[i] /= 2.0
+        ell.insert(i, ell[i])
+    return NeedlePath(np.array(kap), np.array(phi), np.array(ell), path.start_position, path.start_rotation)
+
+
+def _finished(problem: NeedleProblem, path: NeedlePath) -> NeedlePath:
+    """A solved plan with its empty segments dropped, cut at tissue changes if the tissue is
+    heterogeneous."""
+    keep = path.length > 1e-9
+    if not keep.all():
+        path = NeedlePath(path.curvature[keep], path.bend_angle[keep], path.length[keep],
+                          path.start_position, path.start_rotation)
+    return path if problem.tissue is None else problem.tissue.split(path)
+
+
+def _bands_of(program: ChainProgram, path: NeedlePath) -> list[Band] | None:
+    """The program's bands for a plan of its segments (None, the plan's own, if it lost one)."""
+    return program.bands if path.n_segments == program.n_seg else None
+
+
+def _neighbour_bands(program: ChainProgram, theta: np.ndarray) -> list[list[Band]]:
+    """For each segment whose curvature ends within :data:`NEAR_EDGE` kappa_max of an edge
+    its band shares with another, the bands with that segment moved across, the segments
+    nearest the base first (they carry the largest force; the typed double model only)."""
+    if not program.typed:
+        return []
+    last, _ = program.last_arcs(theta[None, :])
+    kap = np.append(theta[program.off::3], last[0, 0])[: program.n_seg]
+    kmax = program.kappa_max
+    out = []
+    for j in range(program.n_seg - 1, -1, -1):
+        k, b = kap[j], program.bands[j]
+        for edge, step in ((b.low, -1.0), (b.high, 1.0)):
+            if 0.0 < edge < kmax and abs(k - edge) <= NEAR_EDGE * kmax:
+                moved = bands_for(np.array([edge * (1.0 + step * 10 * BAND_EPS)]), kmax, True)[0]
+                bands = list(program.bands)
+                bands[j] = moved
+                out.append(bands)
+    return out

@@ -1,0 +1,384 @@
+"""Compiled kernels of plan refinement: a plan as a backward chain of arcs from the target.
+
+A plan with S segments is read tip to base: the tip frame (p_T, R_T) at the target and the
+backward arcs (kappa_j, phi_j, l_j), j = 0 (at the tip) .. S-1 (at the base). Segment j runs
+from frame j back to frame j+1:
+
+    p_{j+1} = p_j + R_j dp(kappa_j, phi_j, -l_j),    R_{j+1} = R_j Rot(b_j, -kappa_j l_j),
+
+with dp and the binormal b_j = (-sin phi_j, cos phi_j, 0) of :mod:`needle_ompl.geometry`.
+A free arrival direction turns the tip frame by R_T = R_T0 Rot((w_x, w_y, 0)) (about the
+frame's own x and y axes; a roll would only shift every phi).
+
+Force terms (uniform or per-segment tissue, the types of segments fixed): a track T starts at
+the first segment from the tip of its type with n = F_p,T and, from there to the base, after
+every segment j becomes n <- n e^a + mu f_c l expm1(a)/a (a = mu kappa l); the bottleneck of
+the plan is the largest term kappa_j n_T after segment j (:func:`needle_ompl.force.edge_step`
+applied segment by segment).
+
+Every kernel evaluates a batch of parameter vectors (rows) at once, for finite differences.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from needle_ompl.force import proximal_force_scalar
+
+
+@numba.njit(cache=True, inline="always")
+def _arc_back(p, R, kappa, phi, u, out_p, out_R):
+    """The frame at signed arc length u along the arc (kappa, phi) from (p, R)."""
+    c, s = math.cos(phi), math.sin(phi)
+    a = kappa * u
+    if abs(a) < 1e-9:
+        lat = kappa * u * u / 2.0
+        ax = u
+    else:
+        lat = (1.0 - math.cos(a)) / kappa
+        ax = math.sin(a) / kappa
+    dx, dy, dz = lat * c, lat * s, ax
+    for i in range(3):
+        out_p[i] = p[i] + R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
+    bx, by = -s, c
+    ca, sa = math.cos(a), math.sin(a)
+    C = 1.0 - ca
+    L00, L01, L02 = ca + bx * bx * C, bx * by * C, by * sa
+    L10, L11, L12 = bx * by * C, ca + by * by * C, -bx * sa
+    L20, L21, L22 = -by * sa, bx * sa, ca
+    for i in range(3):
+        r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
+        out_R[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
+        out_R[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
+        out_R[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
+
+
+@numba.njit(cache=True)
+def tip_frame(R0, wx, wy):
+    """R0 Rot((wx, wy, 0)): the tip frame turned about its own x and y axes (Rodrigues)."""
+    a = math.hypot(wx, wy)
+    if a < 1e-300:
+        return R0.copy()
+    x, y = wx / a, wy / a
+    c, s = math.cos(a), math.sin(a)
+    C = 1.0 - c
+    L = np.array([[c + x * x * C, x * y * C, y * s],
+                  [x * y * C, c + y * y * C, -x * s],
+                  [-y * s, x * s, c]])
+    return R0 @ L
+
+
+@numba.njit(cache=True)
+def chain_ends(X, free_dir, target, R0):
+    """Frames at the base end of every row's segments: (B, 3) positions, (B, 3, 3) rotations.
+
+    Row layout: [w_x, w_y] if ``free_dir``, then (kappa_j, phi_j, l_j) tip to base.
+    """
+    B = X.shape[0]
+    off = 2 if free_dir else 0
+    m = (X.shape[1] - off) // 3
+    P = np.empty((B, 3))
+    Q = np.empty((B, 3, 3))
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    p2 = np.empty(3)
+    R2 = np.empty((3, 3))
+    for b in range(B):
+        p[:] = target
+        R[:, :] = tip_frame(R0, X[b, 0], X[b, 1]) if free_dir else R0
+        for j in range(m):
+            _arc_back(p, R, X[b, off + 3 * j], X[b, off + 3 * j + 1], -X[b, off + 3 * j + 2], p2, R2)
+            p[:] = p2
+            R[:, :] = R2
+        P[b] = p
+        Q[b] = R
+    return P, Q
+
+
+@numba.njit(cache=True)
+def arc_to_point_raw(p, R, q):
+    """The backward arc from (p, R) ending at q, without limits: (kappa, phi, length, zb) with
+    zb the distance of q behind the tip along -z (arc_to_point needs zb > 0)."""
+    v0 = R[0, 0] * (q[0] - p[0]) + R[1, 0] * (q[1] - p[1]) + R[2, 0] * (q[2] - p[2])
+    v1 = R[0, 1] * (q[0] - p[0]) + R[1, 1] * (q[1] - p[1]) + R[2, 1] * (q[2] - p[2])
+    zb = -(R[0, 2] * (q[0] - p[0]) + R[1, 2] * (q[1] - p[1]) + R[2, 2] * (q[2] - p[2]))
+    r = math.hypot(v0, v1)
+    d2 = r * r + zb * zb
+    if d2 <= 0.0:
+        return 0.0, 0.0, 0.0, zb
+    kappa = 2.0 * r / d2
+    if r < 1e-12:
+        return kappa, 0.0, zb, zb
+    return kappa, math.atan2(v1, v0), d2 * math.atan2(r, zb) / r, zb
+
+
+@numba.njit(cache=True)
+def arcs_to_point(P, Q, q):
+    """:func:`arc_to_point_raw` from every frame (P[b], Q[b]) to one point q: (B, 3) arcs
+    (kappa, phi, length) and (B,) zb."""
+    B = P.shape[0]
+    arcs = np.empty((B, 3))
+    zb = np.empty(B)
+    for b in range(B):
+        k, ph, L, z = arc_to_point_raw(P[b], Q[b], q)
+        arcs[b, 0], arcs[b, 1], arcs[b, 2], zb[b] = k, ph, L, z
+    return arcs, zb
+
+
+@numba.njit(cache=True, inline="always")
+def _arc_point(p, R, kappa, c, s, u, out, k):
+    """The point at signed arc length u of the arc (kappa, phi = atan2(s, c)) from (p, R),
+    written to out[k]."""
+    a = kappa * u
+    if abs(a) < 1e-9:
+        lat = kappa * u * u / 2.0
+        ax = u
+    else:
+        lat = (1.0 - math.cos(a)) / kappa
+        ax = math.sin(a) / kappa
+    dx, dy, dz = lat * c, lat * s, ax
+    for i in range(3):
+        out[k, i] = p[i] + R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
+
+
+@numba.njit(cache=True)
+def chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts, ref_p, ref_R):
+    """Samples of every row's whole chain (free segments, then the last arc ``last[b]`` =
+    (kappa, phi, length)): points (B, M, 3) with M = sum(counts + 1), segment j sampled at
+    counts[j] + 1 evenly spaced arc lengths, both ends included; the frames at the tip end of
+    every segment (B, S, 3), (B, S, 3, 3); and the base frames.
+
+    A row with first[b] = j >= 0 differs from a reference row only from segment j on: its
+    samples before segment j are copied from ``ref_pts`` and its chain starts from the
+    reference frame ``ref_p[j]``, ``ref_R[j]`` (finite differences move one segment at a time).
+    Along a segment the sines and cosines follow by the angle-addition recurrence.
+    """
+    B = X.shape[0]
+    off = 2 if free_dir else 0
+    m = (X.shape[1] - off) // 3
+    offsets = np.empty(m + 2, np.int64)
+    offsets[0] = 0
+    for j in range(m + 1):
+        offsets[j + 1] = offsets[j] + counts[j] + 1
+    M = offsets[m + 1]
+    pts = np.empty((B, M, 3))
+    seg_p = np.empty((B, m + 1, 3))
+    seg_R = np.empty((B, m + 1, 3, 3))
+    base_p = np.empty((B, 3))
+    base_R = np.empty((B, 3, 3))
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    p2 = np.empty(3)
+    R2 = np.empty((3, 3))
+    for b in range(B):
+        j0 = first[b]
+        if j0 > 0:
+            pts[b, : offsets[j0]] = ref_pts[: offsets[j0]]
+            seg_p[b, :j0] = ref_p[:j0]
+            seg_R[b, :j0] = ref_R[:j0]
+            p[:] = ref_p[j0]
+            R[:, :] = ref_R[j0]
+        else:
+            j0 = 0
+            p[:] = target
+            R[:, :] = tip_frame(R0, X[b, 0], X[b, 1]) if free_dir else R0
+        for j in range(j0, m + 1):
+            if j < m:
+                kap, ph, ell = X[b, off + 3 * j], X[b, off + 3 * j + 1], X[b, off + 3 * j + 2]
+            else:
+                kap, ph, ell = last[b, 0], last[b, 1], last[b, 2]
+            seg_p[b, j] = p
+            seg_R[b, j] = R
+            c = counts[j]
+            cs, sn = math.cos(ph), math.sin(ph)
+            ux = R[0, 0] * cs + R[0, 1] * sn
+            uy = R[1, 0] * cs + R[1, 1] * sn
+            uz = R[2, 0] * cs + R[2, 1] * sn
+            du = -ell / c
+            a_step = kap * du
+            cd, sd = math.cos(a_step), math.sin(a_step)
+            ca, sa = 1.0, 0.0
+            small = abs(kap * ell) < 1e-6
+            for i in range(c + 1):
+                u = du * i
+                if small:
+                    lat = kap * u * u / 2.0
+                    ax = u
+                else:
+                    lat = (1.0 - ca) / kap
+                    ax = sa / kap
+                    ca, sa = ca * cd - sa * sd, sa * cd + ca * sd
+                k = offsets[j] + i
+                pts[b, k, 0] = p[0] + ux * lat + R[0, 2] * ax
+                pts[b, k, 1] = p[1] + uy * lat + R[1, 2] * ax
+                pts[b, k, 2] = p[2] + uz * lat + R[2, 2] * ax
+            _arc_back(p, R, kap, ph, -ell, p2, R2)
+            p[:] = p2
+            R[:, :] = R2
+        base_p[b] = p
+        base_R[b] = R
+    return pts, seg_p, seg_R, base_p, base_R
+
+
+@numba.njit(cache=True)
+def chunk_margins(pts, starts, centers, radii, required, low, high, cap, first, chunk_seg, ref):
+    """Per chunk of samples (chunk c = samples starts[c] .. starts[c+1]-1 of each row of
+    (B, M, 3)): min over its samples of min(min_k |x - c_k| - r_k - required, x - low,
+    high - x), capped at ``cap``: (B, C). Spheres that cannot come within the chunk's best
+    so far (by its bounding ball) are skipped. A row with first[b] = j >= 0 copies the
+    reference margins ``ref`` of the chunks on segments before j (``chunk_seg``)."""
+    B, M = pts.shape[0], pts.shape[1]
+    C = starts.size
+    out = np.empty((B, C))
+    for b in range(B):
+        for c in range(C):
+            if chunk_seg[c] < first[b]:
+                out[b, c] = ref[c]
+                continue
+            i0 = starts[c]
+            i1 = starts[c + 1] if c + 1 < C else M
+            best = cap
+            mx, my, mz = 0.0, 0.0, 0.0
+            for i in range(i0, i1):
+                x, y, z = pts[b, i, 0], pts[b, i, 1], pts[b, i, 2]
+                mx += x
+                my += y
+                mz += z
+                room = min(x - low[0], y - low[1], z - low[2], high[0] - x, high[1] - y, high[2] - z)
+                if room < best:
+                    best = room
+            n = i1 - i0
+            mx, my, mz = mx / n, my / n, mz / n
+            spread = 0.0
+            for i in range(i0, i1):
+                dx, dy, dz = pts[b, i, 0] - mx, pts[b, i, 1] - my, pts[b, i, 2] - mz
+                spread = max(spread, dx * dx + dy * dy + dz * dz)
+            spread = math.sqrt(spread)
+            for k in range(radii.size):
+                dx, dy, dz = mx - centers[k, 0], my - centers[k, 1], mz - centers[k, 2]
+                if math.sqrt(dx * dx + dy * dy + dz * dz) - spread - radii[k] - required >= best:
+                    continue
+                for i in range(i0, i1):
+                    dx = pts[b, i, 0] - centers[k, 0]
+                    dy = pts[b, i, 1] - centers[k, 1]
+                    dz = pts[b, i, 2] - centers[k, 2]
+                    d = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k] - required
+                    if d < best:
+                        best = d
+            out[b, c] = best
+    return out
+
+
+@numba.njit(cache=True)
+def sample_clearance(pts, sel, centers, radii, required, cap):
+    """min_k |x - c_k| - r_k - required at the samples ``sel`` of every row, capped: (B, K)."""
+    B = pts.shape[0]
+    out = np.empty((B, sel.size))
+    for b in range(B):
+        for q in range(sel.size):
+            i = sel[q]
+            best = cap
+            for k in range(radii.size):
+                dx = pts[b, i, 0] - centers[k, 0]
+                dy = pts[b, i, 1] - centers[k, 1]
+                dz = pts[b, i, 2] - centers[k, 2]
+                d = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k] - required
+                if d < best:
+                    best = d
+            out[b, q] = best
+    return out
+
+
+@numba.njit(cache=True)
+def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot, mu_norot, f_c):
+    """Bottleneck terms kappa_j n_T(after j) of every row of (B, S) curvatures and lengths
+    (tip to base), track "rot" then "norot" from its first segment of its type: (B, nT)."""
+    B, S = kap.shape
+    s_rot = -1
+    s_norot = -1
+    for j in range(S):
+        if s_rot < 0 and rot_type[j]:
+            s_rot = j
+        if s_norot < 0 and norot_type[j] and not single:
+            s_norot = j
+    n_t = (S - s_rot if s_rot >= 0 else 0) + (S - s_norot if s_norot >= 0 else 0)
+    out = np.zeros((B, n_t))
+    for b in range(B):
+        t = 0
+        for track in range(2):
+            start = s_rot if track == 0 else s_norot
+            if start < 0:
+                continue
+            n = F_p_rot if track == 0 else F_p_norot
+            for j in range(start, S):
+                mu = mu_rot[j] if track == 0 else mu_norot[j]
+                n = proximal_force_scalar(n, kap[b, j], ell[b, j], mu, f_c[j])
+                out[b, t] = kap[b, j] * n
+                t += 1
+    return out
+
+
+@numba.njit(cache=True)
+def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers, radii, required, low, high,
+                 cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos, target_axis,
+                 target_cos, length_objective, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot,
+                 mu_norot, f_c, c0, first, chunk_seg, ref_pts, ref_p, ref_R, ref_margins):
+    """Objective part F (B, nF) and constraints g >= 0 (B, nG) of every row of variables X
+    with its last arc ``last`` (and zb) given, plus the samples, the segments' tip-end frames,
+    the base frames and the chunk margins (``first`` and the references: :func:`chain_samples`).
+
+    g = [chunk margins (bounds), clearance from the spheres at the samples ``sel``, zb, the last
+    arc's curvature above band_lo and below band_hi (/ kappa_max), (max_length - L) / max_length,
+    the entry cone z_0 . entry_dir - entry_cos (if entry_cos > -2), the target cone (if
+    target_cos > -2)];
+    F = the bottleneck terms / c0, or the insertion length L / c0 (``length_objective``).
+    A row whose last arc has no aim (zb <= 0) gets -1 in the last arc's rows.
+    """
+    pts, seg_p, seg_R, base_p, base_R = chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts,
+                                                      ref_p, ref_R)
+    margins = chunk_margins(pts, starts, centers[:0], radii[:0], required, low, high, cap, first, chunk_seg,
+                            ref_margins)
+    clear = sample_clearance(pts, sel, centers, radii, required, cap)
+    B = X.shape[0]
+    off = 2 if free_dir else 0
+    m = (X.shape[1] - off) // 3
+    kap = np.empty((B, m + 1))
+    ell = np.empty((B, m + 1))
+    for b in range(B):
+        for j in range(m):
+            kap[b, j] = X[b, off + 3 * j]
+            ell[b, j] = X[b, off + 3 * j + 2]
+        kap[b, m] = last[b, 0]
+        ell[b, m] = last[b, 2]
+    C = margins.shape[1] + sel.size
+    extra = 4 + (1 if entry_cos > -2.0 else 0) + (1 if target_cos > -2.0 else 0)
+    g = np.empty((B, C + extra))
+    total = np.empty(B)
+    for b in range(B):
+        g[b, : margins.shape[1]] = margins[b]
+        g[b, margins.shape[1]: C] = clear[b]
+        total[b] = ell[b].sum()
+        ok = zb[b] > 0.0
+        g[b, C] = zb[b] if ok else -1.0
+        g[b, C + 1] = (kap[b, m] - band_lo) / kappa_max if ok else -1.0
+        g[b, C + 2] = (band_hi - kap[b, m]) / kappa_max if ok else -1.0
+        g[b, C + 3] = (max_length - total[b]) / max_length
+        k = C + 4
+        if entry_cos > -2.0:
+            g[b, k] = (base_R[b, 0, 2] * entry_dir[0] + base_R[b, 1, 2] * entry_dir[1]
+                       + base_R[b, 2, 2] * entry_dir[2]) - entry_cos
+            k += 1
+        if target_cos > -2.0:
+            Rt = tip_frame(R0, X[b, 0], X[b, 1])
+            g[b, k] = (Rt[0, 2] * target_axis[0] + Rt[1, 2] * target_axis[1] + Rt[2, 2] * target_axis[2]
+                       - target_cos)
+    if length_objective:
+        F = np.empty((B, 1))
+        F[:, 0] = total / c0
+    else:
+        F = force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot, mu_norot,
+                        f_c) / c0
+    return F, g, pts, seg_p, seg_R, base_p, base_R, margins
