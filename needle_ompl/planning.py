@@ -9,10 +9,11 @@ patch's / cone's axis, null without one, ``angle`` between the needle and it, ra
 ``time_budget``, ``epsilon``, ``trace`` (one entry per improved solution: ``time``,
 ``max_force``, ``length``, ``c_max``, ``refinement``: the objective's cost ``before`` and
 ``after`` refinement and its ``time``, null when not refined), ``needle``, ``force_model``,
-``scene``, ``stats`` and ``closest`` (the closest approach of the centreline to
-every obstacle, nearest first: ``obstacle``, ``distance`` mm, ``depth`` mm from the insertion
-point, ``point``; :mod:`needle_ompl.closest`); optionally ``tree`` (RG-RRT's search tree as
-[[x0, y0, z0], [x1, y1, z1]] node-to-parent chords, mm).
+``scene``, ``stats`` (with several search trees each tree's under ``trees``) and ``closest``
+(the closest approach of the centreline to every obstacle, nearest first: ``obstacle``,
+``distance`` mm, ``depth`` mm from the insertion point, ``point``; :mod:`needle_ompl.closest`);
+optionally ``tree`` (RG-RRT's search tree, tree 0's with several, as [[x0, y0, z0], [x1, y1,
+z1]] node-to-parent chords, mm).
 """
 
 from __future__ import annotations
@@ -83,11 +84,15 @@ def seed_ompl(seed: int) -> None:
 def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_budget: float = 10.0,
          seed: int = 0, epsilon: float = 1e-4, on_solution: Callable[[Any], None] | None = None,
          planner_options: dict[str, Any] | None = None, keep_tree: bool = False,
-         refine: bool = True) -> PlanResult:
+         refine: bool = True, threads: int = 1, iterations: int | None = None) -> PlanResult:
     """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
 
     With ``refine`` every solution is refined (:mod:`needle_ompl.planners.refine`) inside
-    the budget.
+    the budget. ``threads`` > 1 runs that many RG-RRT trees in parallel processes sharing
+    c_max (:mod:`needle_ompl.tree_pool`; tree 0 has ``seed``, tree k a seed derived from it).
+    ``iterations``: the budget is that many RG-RRT iterations per tree instead of seconds
+    (rounded up to whole slices of :data:`SLICE_ITERATIONS` with more than one tree), so the
+    same seed and thread count give the same plan.
 
     The budget starts after the setup (problem, collision world, planner, compiled checks),
     whose duration is ``stats["setup_time"]``; ``stats["wall_time"]`` is the search's.
@@ -95,46 +100,142 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
 
     SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
     """
-    from .planners.bottleneck import BottleneckPlanner
+    from .planners.bottleneck import SLICE_ITERATIONS, BottleneckPlanner
+    from .tree_pool import TreePool, merged
 
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    if (threads > 1 or iterations is not None) and planner != "rgrrt":
+        raise ValueError("threads and iterations need the rgrrt planner")
+    if iterations is not None and threads > 1:
+        iterations = -(-int(iterations) // SLICE_ITERATIONS) * SLICE_ITERATIONS
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     seed_ompl(seed)
     t_setup = time.perf_counter()
     problem = NeedleProblem(scene, objective)
     factory = plugins.planner_factory(planner)
-    inner = factory(problem.si, problem, seed=seed, **(planner_options or {}))
-    driver = BottleneckPlanner(problem.si, problem, inner, epsilon, on_solution,
-                               refine_plans=refine)
-    problem.ss.setPlanner(driver)
-    problem.ss.setup()  # the planners' setup loads every compiled check (NeedleProblem.warm)
-    setup_time = time.perf_counter() - t_setup
+
+    def tree(tree_seed: int, show) -> tuple[ob.Planner, BottleneckPlanner]:
+        inner = factory(problem.si, problem, seed=tree_seed, **(planner_options or {}))
+        driver = BottleneckPlanner(problem.si, problem, inner, epsilon, show, refine_plans=refine)
+        problem.ss.setPlanner(driver)
+        problem.ss.setup()  # the planners' setup loads every compiled check (NeedleProblem.warm)
+        return inner, driver
+
+    inner, driver = tree(seed, on_solution)
     stop = {"interrupted": False}
 
     def handler(signum, frame):  # noqa: ARG001
         stop["interrupted"] = True
 
+    def budget(inner_planner, also=lambda: False) -> ob.PlannerTerminationCondition:
+        if iterations is not None:
+            return ob.PlannerTerminationCondition(
+                lambda: stop["interrupted"] or also() or inner_planner.stats["iterations"] >= iterations)
+        return ob.PlannerTerminationCondition(
+            lambda: stop["interrupted"] or also() or time.perf_counter() - t0 >= time_budget)
+
+    def run_child(k: int, link) -> None:
+        nonlocal t0
+        child_inner, child = tree(tree_seed(seed, k), None)
+        t0 = link.start()  # tree 0's start of the budget
+        child.on_slice, child.clock, child.polish = link.barrier, t0, False
+        child.solve(budget(child_inner, lambda: link.stop))
+        link.done(*child.unreported(), _tree_stats(child_inner, child))
+
     previous = signal.signal(signal.SIGINT, handler) if _main_thread() else None
+    t0 = math.nan
+    pool = TreePool.fork(threads - 1, run_child, iterations is not None) if threads > 1 else None  # setup
+    setup_time = time.perf_counter() - t_setup
     t0 = time.perf_counter()  # the budget starts once everything is set up
-    ptc = ob.PlannerTerminationCondition(
-        lambda: stop["interrupted"] or time.perf_counter() - t0 >= time_budget)
+    if pool is not None:
+        pool.start(t0)
+    driver.clock = t0
+    if pool is not None:
+        driver.on_slice = _barrier(pool, driver, on_solution)
     try:
-        driver.solve(ptc)
+        driver.solve(budget(inner))
+        if pool is not None:
+            pool.finish(*driver.unreported())
+    except BaseException:
+        if pool is not None:
+            pool.kill()
+        raise
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    stats = {"setup_time": setup_time, "wall_time": time.perf_counter() - t0,
-             "first_solution_time": driver.first_solution_time, "first_solution": driver.first_solution,
-             "solutions": len(driver.trace),
-             "refinements": len(driver.refinements),
-             "refine_time": sum(r.time for r in driver.refinements)}
-    stats.update(getattr(inner, "stats", {}))
-    tree = getattr(inner, "tree", None)
+    wall = time.perf_counter() - t0
+    own = _tree_stats(inner, driver)
+    if pool is None:
+        trace, solutions, best = list(driver.trace), list(driver.solutions), driver.best_path
+        stats = own
+    else:
+        kept = merged(pool.improvements)
+        trace, solutions = [i.entry for i in kept], [i.path for i in kept]
+        best = solutions[-1] if solutions else None
+        stats = _pooled([own] + [pool.summaries[k] for k in sorted(pool.summaries)])
+    stats = {"setup_time": setup_time, "wall_time": wall, **stats, "solutions": len(trace),
+             "threads": threads}
+    if iterations is not None:
+        stats["iteration_budget"] = iterations
+    tree_arrays = getattr(inner, "tree", None)
     edges = None
-    if keep_tree and tree is not None and tree.n > 1:
-        child = np.flatnonzero(tree.parent[:tree.n] >= 0)
-        edges = np.stack([tree.pos[tree.parent[child]], tree.pos[child]], axis=1)
-    return PlanResult(scene, objective, planner, seed, time_budget, epsilon, driver.best_path,
-                      list(driver.trace), stats, stop["interrupted"], edges, list(driver.solutions), refine)
+    if keep_tree and tree_arrays is not None and tree_arrays.n > 1:
+        child = np.flatnonzero(tree_arrays.parent[:tree_arrays.n] >= 0)
+        edges = np.stack([tree_arrays.pos[tree_arrays.parent[child]], tree_arrays.pos[child]], axis=1)
+    return PlanResult(scene, objective, planner, seed, time_budget, epsilon, best, trace, stats,
+                      stop["interrupted"], edges, solutions, refine)
+
+
+def tree_seed(seed: int, k: int) -> int:
+    """The seed of search tree k (tree 0: ``seed`` itself)."""
+    if k == 0:
+        return int(seed)
+    return int(np.random.SeedSequence([int(seed), k]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def _tree_stats(inner, driver) -> dict[str, Any]:
+    """One tree's statistics: its first solution, refinements and the inner planner's counts."""
+    out = {"first_solution_time": driver.first_solution_time, "first_solution": driver.first_solution,
+           "refinements": len(driver.refinements), "refine_time": sum(r.time for r in driver.refinements),
+           "shared_updates": driver.shared_updates, "best_cost": driver.trace[-1].objective_cost
+           if driver.trace else None, "threshold": driver.problem.threshold.value,
+           "shared_cost": None if math.isinf(driver.shared_cost) else driver.shared_cost}
+    out.update(getattr(inner, "stats", {}))
+    return out
+
+
+def _pooled(trees: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several trees' statistics as one: the earliest first solution, summed counts, and
+    each tree's own under ``trees``."""
+    firsts = [t for t in trees if t["first_solution_time"] is not None]
+    first = min(firsts, key=lambda t: t["first_solution_time"]) if firsts else trees[0]
+    out: dict[str, Any] = {"first_solution_time": first["first_solution_time"],
+                           "first_solution": first["first_solution"]}
+    for key in ("refinements", "refine_time", "iterations", "restarts", "nodes", "solve_time"):
+        if all(key in t for t in trees):
+            out[key] = sum(t[key] for t in trees)
+    out["trees"] = trees
+    return out
+
+
+def _barrier(pool, driver, on_solution):
+    """Tree 0's end of a slice: the pool's barrier; another tree's plan cheaper than all so far
+    is reported to ``on_solution`` and handed to tree 0's polishing."""
+    shown = {"cost": math.inf}
+
+    def barrier(entries, paths):
+        before = len(pool.improvements)
+        best = pool.barrier(entries, paths)
+        for i in pool.improvements[before:]:
+            if i.tree > 0 and i.entry.objective_cost < shown["cost"]:
+                driver.adopt(i.path, i.entry.objective_cost)
+                if on_solution is not None:
+                    on_solution(i.entry)
+        shown["cost"] = min(shown["cost"], best)
+        return best
+
+    return barrier
 
 
 def _main_thread() -> bool:

@@ -3,20 +3,23 @@
 Tree 0 runs in the calling process; trees 1..N-1 run in processes forked from it once the
 problem is set up (so each starts with the collision world, the compiled kernels and the
 planner's setup in memory, at no cost). Every tree runs Algorithm 1 around its own RG-RRT
-(its own seed) in slices of RG-RRT iterations; at the end of every slice all trees meet at a
-barrier (bulk synchronous): each hands over the plans it improved on during the slice, tree 0
-answers every tree with the cheapest cost found by any, and each tree lowers its threshold to
-it, so any tree's solution prunes all. Because the trees meet only at fixed iteration counts,
-the same seed and thread count give the same plan whenever the budget is counted in
-iterations; with a budget in seconds the slices end where the clock says.
+(its own seed) in slices of RG-RRT iterations, and at the end of every slice hands its new
+plans to tree 0 and lowers its threshold to the cheapest cost of any tree, so any tree's
+solution prunes all. With a budget in iterations the trees meet at every slice (bulk
+synchronous: tree 0 answers each with the cheapest cost once all have reported), so the same
+seed and thread count give the same plan; with a budget in seconds the cheapest cost is a
+number in shared memory that each tree lowers and reads at its slice ends, and no tree ever
+waits for another.
 
-Messages through one pipe per child: ``("slice", entries, paths)`` answered by
+Messages through one pipe per child: first the start of the budget (tree 0's perf_counter
+time, so the children's setup is not part of it), then ``("slice", entries, paths)`` answered by
 ``(best cost, stop)``; ``("done", entries, paths, summary)`` when a tree's budget ends; and
 ``("error", text)`` if a child fails (tree 0 raises it).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import os
@@ -38,18 +41,50 @@ class Improvement:
 
 
 @dataclass
+class Shared:
+    """What every tree reads and writes without waiting (a budget in seconds): the cheapest cost
+    of any tree so far and tree 0's stop signal, in shared memory made before the fork."""
+
+    cost: Any
+    stop: Any
+    lock: Any
+
+    @classmethod
+    def make(cls) -> Shared:
+        ctx = mp.get_context("fork")
+        return cls(ctx.RawValue("d", math.inf), ctx.RawValue("b", 0), ctx.Lock())
+
+    def offer(self, cost: float) -> float:
+        """Lower the shared cost to ``cost`` if cheaper; the shared cost."""
+        with self.lock:
+            if cost < self.cost.value:
+                self.cost.value = cost
+            return self.cost.value
+
+
+@dataclass
 class TreeLink:
-    """A child tree's end of its pipe."""
+    """A child tree's end of its pipe (and of the shared memory)."""
 
     conn: Any
+    shared: Shared
+    lockstep: bool
     stop: bool = False
 
+    def start(self) -> float:
+        """Wait for tree 0's start of the budget (perf_counter seconds, one clock for all)."""
+        return self.conn.recv()
+
     def barrier(self, entries: list, paths: list[NeedlePath]) -> float:
-        """Hand over this slice's improvements; the cheapest cost of any tree (and whether to stop)."""
+        """Hand over this slice's improvements; the cheapest cost of any tree. In lockstep
+        (a budget in iterations) wait for tree 0's answer; else take the shared cost now."""
         self.conn.send(("slice", entries, paths))
-        best, stop = self.conn.recv()
-        self.stop = self.stop or stop
-        return best
+        if self.lockstep:
+            best, stop = self.conn.recv()
+            self.stop = self.stop or stop
+            return best
+        self.stop = self.stop or bool(self.shared.stop.value)
+        return self.shared.offer(min((e.objective_cost for e in entries), default=math.inf))
 
     def done(self, entries: list, paths: list[NeedlePath], summary: dict[str, Any]) -> None:
         self.conn.send(("done", entries, paths, summary))
@@ -61,15 +96,21 @@ class TreePool:
 
     conns: list[Any]
     pids: list[int]
+    shared: Shared
+    lockstep: bool
     improvements: list[Improvement] = field(default_factory=list)
     summaries: dict[int, dict[str, Any]] = field(default_factory=dict)
     live: list[int] = field(default_factory=list)
 
     @classmethod
-    def fork(cls, children: int, run_child: Callable[[int, TreeLink], dict[str, Any]]) -> TreePool:
-        """Fork ``children`` processes; child k (1-based) runs ``run_child(k, link)``, which
-        returns its summary (sent with its last improvements by ``link.done``, then it exits)."""
+    def fork(cls, children: int, run_child: Callable[[int, TreeLink], dict[str, Any]],
+             lockstep: bool) -> TreePool:
+        """Fork ``children`` processes; child k (1-based) runs ``run_child(k, link)`` and
+        reports its end by ``link.done``, then exits. ``lockstep``: the trees meet at every
+        slice (a budget in iterations: one plan per seed); else they share the cheapest cost
+        through shared memory and never wait for each other."""
         ctx = mp.get_context("fork")
+        shared = Shared.make()
         conns, pids = [], []
         for k in range(1, children + 1):
             parent_end, child_end = ctx.Pipe()
@@ -78,19 +119,22 @@ class TreePool:
                 parent_end.close()
                 code = 0
                 try:
-                    run_child(k, TreeLink(child_end))
+                    run_child(k, TreeLink(child_end, shared, lockstep))
                 except BaseException:  # noqa: BLE001 - anything a child meets goes to tree 0
                     code = 1
-                    try:
+                    with contextlib.suppress(OSError):
                         child_end.send(("error", traceback.format_exc()))
-                    except OSError:
-                        pass
                 finally:
                     os._exit(code)
             child_end.close()
             conns.append(parent_end)
             pids.append(pid)
-        return cls(conns, pids, live=list(range(len(conns))))
+        return cls(conns, pids, shared, lockstep, live=list(range(len(conns))))
+
+    def start(self, t0: float) -> None:
+        """Start every child's budget at tree 0's ``t0``."""
+        for c in self.conns:
+            c.send(t0)
 
     def best_cost(self) -> float:
         return min((i.entry.objective_cost for i in self.improvements), default=math.inf)
@@ -98,42 +142,59 @@ class TreePool:
     def _record(self, tree: int, entries: list, paths: list[NeedlePath]) -> None:
         self.improvements += [Improvement(tree, e, p) for e, p in zip(entries, paths, strict=True)]
 
+    def _receive(self, c: int) -> bool:
+        """One message of child c recorded; whether it waits for an answer (a lockstep slice)."""
+        try:
+            msg = self.conns[c].recv()
+        except EOFError:
+            self.live.remove(c)
+            raise RuntimeError(f"search tree {c + 1} ended without reporting") from None
+        if msg[0] == "error":
+            self.live.remove(c)
+            raise RuntimeError(f"search tree {c + 1} failed:\n{msg[1]}")
+        self._record(c + 1, msg[1], msg[2])
+        if msg[0] == "done":
+            self.summaries[c + 1] = msg[3]
+            self.live.remove(c)
+            return False
+        return self.lockstep
+
     def _round(self, stop: bool) -> None:
-        """One barrier round: a message from every live child, then the answer to each."""
+        """Lockstep: one message from every live child, then the answer to each waiting one.
+        Else: every message that has arrived."""
         waiting = []
         for c in list(self.live):
-            try:
-                msg = self.conns[c].recv()
-            except EOFError:
-                self.live.remove(c)
-                raise RuntimeError(f"search tree {c + 1} ended without reporting") from None
-            if msg[0] == "error":
-                self.live.remove(c)
-                raise RuntimeError(f"search tree {c + 1} failed:\n{msg[1]}")
-            self._record(c + 1, msg[1], msg[2])
-            if msg[0] == "done":
-                self.summaries[c + 1] = msg[3]
-                self.live.remove(c)
+            if self.lockstep:
+                if self._receive(c):
+                    waiting.append(c)
             else:
-                waiting.append(c)
+                while c in self.live and self.conns[c].poll():
+                    self._receive(c)
         best = self.best_cost()
         for c in waiting:
             self.conns[c].send((best, stop))
 
     def barrier(self, entries: list, paths: list[NeedlePath]) -> float:
-        """Tree 0 at the end of a slice: its own improvements, then one round with the children;
-        the cheapest cost of any tree."""
+        """Tree 0 at the end of a slice: its own improvements, the children's; the cheapest
+        cost of any tree."""
         self._record(0, entries, paths)
         self._round(False)
-        return self.best_cost()
+        if self.lockstep:
+            return self.best_cost()
+        return self.shared.offer(self.best_cost())
 
     def finish(self, entries: list, paths: list[NeedlePath]) -> None:
-        """Tree 0's budget is over: its last improvements, then rounds (telling the children to
-        stop) until every child has reported its end; the children are reaped."""
+        """Tree 0's budget is over: its last improvements, then (telling the children to stop)
+        every child's messages until each has reported its end; the children are reaped."""
         self._record(0, entries, paths)
+        self.shared.stop.value = 1
         try:
             while self.live:
-                self._round(True)
+                if self.lockstep:
+                    self._round(True)
+                else:
+                    for c in list(self.live):
+                        self._receive(c)
         finally:
             for c in self.conns:
                 c.close()

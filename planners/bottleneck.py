@@ -39,11 +39,15 @@ from needle_ompl.problem import NeedleProblem, path_cost_value
 from needle_ompl.space import read_state
 
 from .refine import MAX_ROUNDS_MORE, STALL_TOL, ZERO_COST, Refinement, more_segments, refine, split_segments
+from .refine import warm as warm_refinement
 
 DEFAULT_EPSILON = 1e-4
-SLICE_ITERATIONS = 10_000
-"""RG-RRT iterations between two polishing rounds of the best plan (some 0.1 s)."""
+SLICE_ITERATIONS = 40 * 256
+"""RG-RRT iterations per slice (some 0.1 s; a multiple of the 256 it runs between two checks
+of its termination condition): polishing rounds and trees meet between slices."""
 SLICE_SECONDS = 0.1
+MAX_POLISH_SEGMENTS = 24
+"""Polishing splits a plan into at most this many segments (a solve's cost grows as n^3)."""
 RELAX = {"force": 1.25, "length": 1.01}
 """With refinement: the search prunes at this multiple of the best refined cost (a sampled
 force plan costs some 20-40 % more than its refined self, so pruning at the refined cost
@@ -91,6 +95,18 @@ class BottleneckPlanner(ob.Planner):
         """The search's first solution before refinement: its ``max_force`` and ``length``."""
         self.refinements: list[Refinement] = []
         """Every refinement run (of every solution the search returned), in order."""
+        self.on_slice: Callable[[list[TraceEntry], list[NeedlePath]], float] | None = None
+        """Set by a pool of trees (:mod:`needle_ompl.tree_pool`): called at the end of every
+        slice with the improvements since the last call; returns the cheapest cost of any tree."""
+        self.clock: float | None = None
+        """perf_counter time the trace's times count from (default: the start of ``solve``)."""
+        self.polish = True
+        """Polish the best plan between slices (off in every tree of a pool but the first)."""
+        self.shared_updates = 0
+        """How often another tree's cheaper plan lowered this tree's threshold."""
+        self._shared = math.inf
+        self._adopted: tuple[NeedlePath, float] | None = None
+        self._reported = 0
         self._keeps_tree = hasattr(inner, "tree")
         self._pdef: ob.ProblemDefinition | None = None
 
@@ -100,6 +116,8 @@ class BottleneckPlanner(ob.Planner):
         super().setup()
         self._prepare_inner()
         self.problem.warm()
+        if self.refine_plans:
+            warm_refinement(self.problem)
 
     def clear(self) -> None:
         super().clear()
@@ -135,15 +153,18 @@ class BottleneckPlanner(ob.Planner):
         prob.threshold.value = math.inf
         pdef = self._prepare_inner()
         pdef.clearSolutionPaths()
-        self._t0 = time.perf_counter()  # like ompl.tools.Benchmark, time the search, not the setup
+        self._t0 = self.clock or time.perf_counter()  # like ompl.tools.Benchmark, time the search only
         self._polish_level = 0
         solved = False
         while not ptc.eval():
-            sliced = self._polishing()
+            sliced = self.on_slice is not None or self._polishing()
             self.inner.solve(self._slice(ptc) if sliced else ptc)
             if not pdef.hasExactSolution():
                 if sliced and not ptc.eval():
-                    solved |= self._polish()
+                    if self.on_slice is not None:
+                        self._share()
+                    if self._polishing():
+                        solved |= self._polish(ptc)
                     continue
                 break
             found = time.perf_counter() - self._t0  # when the inner planner had it, before bookkeeping
@@ -161,7 +182,7 @@ class BottleneckPlanner(ob.Planner):
                                        "length": needle_path.total_length}
             sampled, spent = None, 0.0
             if self.refine_plans and cost > ZERO_COST:
-                r = refine(prob, needle_path)
+                r = refine(prob, needle_path, stop=ptc.eval)
                 sampled, spent = cost, r.time
                 self.refinements.append(r)
                 if r.improved:
@@ -193,38 +214,77 @@ class BottleneckPlanner(ob.Planner):
         self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
         if self.on_solution is not None:
             self.on_solution(entry)
-        prob.threshold.value = cost * (self.relax if self.refine_plans else 1.0) / (1.0 + self.epsilon)
+        prob.threshold.value = min(cost, self._shared) * self._factor()
         return True
 
+    def _factor(self) -> float:
+        """c_max per unit of the best cost: 1 / (1 + eps), times RELAX with refinement."""
+        return (self.relax if self.refine_plans else 1.0) / (1.0 + self.epsilon)
+
+    # -- trees sharing c_max -------------------------------------------------------------------
+
+    @property
+    def shared_cost(self) -> float:
+        """The cheapest cost of any tree this tree was told at the last barrier (inf: none)."""
+        return self._shared
+
+    def unreported(self) -> tuple[list[TraceEntry], list[NeedlePath]]:
+        """The improvements not yet handed to ``on_slice`` (and from now on counted as handed)."""
+        start, self._reported = self._reported, len(self.trace)
+        return self.trace[start:], self.solutions[start:]
+
+    def _share(self) -> None:
+        """End of a slice with other trees: hand over this tree's improvements, take the
+        cheapest cost of all as the shared bound on c_max."""
+        best = self.on_slice(*self.unreported())
+        own = self.trace[-1].objective_cost if self.trace else math.inf
+        if best < self._shared and best < own:
+            self.shared_updates += 1
+        self._shared = min(self._shared, best)
+        self.problem.threshold.value = min(self.problem.threshold.value, self._shared * self._factor())
+
     # -- polishing the best plan between slices of search ------------------------------------
+
+    def adopt(self, path: NeedlePath, cost: float) -> None:
+        """Another tree's plan, cheaper than this tree's best: polish it from now on."""
+        if cost < self._polish_source()[1]:
+            self._adopted = (path, cost)
+            self._polish_level = 0
+
+    def _polish_source(self) -> tuple[NeedlePath | None, float]:
+        """The plan polishing works on: the cheaper of this tree's best and an adopted one."""
+        own = (self.best_path, self.trace[-1].objective_cost) if self.trace else (None, math.inf)
+        return self._adopted if self._adopted is not None and self._adopted[1] < own[1] else own
 
     def _polishing(self) -> bool:
         """Whether the search runs in slices with polishing rounds of the best plan between:
         with refinement, a best plan of positive cost, and rounds left (:meth:`_polish`)."""
-        return (self.refine_plans and self.best_path is not None and self.trace[-1].objective_cost > ZERO_COST
+        path, cost = self._polish_source()
+        return (self.refine_plans and self.polish and path is not None and cost > ZERO_COST
                 and self._polish_level <= MAX_ROUNDS_MORE)
 
     def _slice(self, ptc) -> ob.PlannerTerminationCondition:
-        """``ptc`` or the end of one slice: :data:`SLICE_ITERATIONS` of RG-RRT's iterations
-        (so a budget in iterations gives one plan), or :data:`SLICE_SECONDS` of another planner."""
+        """``ptc`` or the end of the current slice: the next multiple of :data:`SLICE_ITERATIONS`
+        of RG-RRT's iterations (so a budget in iterations gives one plan, and trees meet at the
+        same counts), or :data:`SLICE_SECONDS` of another planner."""
         stats = getattr(self.inner, "stats", None)
         if stats is not None and "iterations" in stats:
-            start = stats["iterations"]
-            return ob.PlannerTerminationCondition(
-                lambda: ptc.eval() or stats["iterations"] - start >= SLICE_ITERATIONS)
+            end = (stats["iterations"] // SLICE_ITERATIONS + 1) * SLICE_ITERATIONS
+            return ob.PlannerTerminationCondition(lambda: ptc.eval() or stats["iterations"] >= end)
         end = time.perf_counter() + SLICE_SECONDS
         return ob.PlannerTerminationCondition(lambda: ptc.eval() or time.perf_counter() >= end)
 
-    def _polish(self) -> bool:
+    def _polish(self, ptc) -> bool:
         """One polishing round: the best plan with more segments the more rounds since its
-        last gain (:func:`refine.more_segments`, its longest halved), refined; reported if it gains more
-        than STALL_TOL. After MAX_ROUNDS_MORE rounds without a gain, no more until a new best."""
+        last gain (:func:`refine.more_segments`, its longest halved), refined; reported if it
+        gains more than STALL_TOL. After MAX_ROUNDS_MORE rounds without a gain, no more until a
+        new best."""
         prob = self.problem
-        best, cost = self.best_path, self.trace[-1].objective_cost
+        best, cost = self._polish_source()
         self._polish_level += 1
         start = best if best.tissue is not None else split_segments(
-            best, more_segments(best.n_segments, self._polish_level))
-        r = refine(prob, start)
+            best, min(MAX_POLISH_SEGMENTS, more_segments(best.n_segments, self._polish_level)))
+        r = refine(prob, start, stop=ptc.eval)
         self.refinements.append(r)
         if not r.after < cost * (1.0 - STALL_TOL):
             return False

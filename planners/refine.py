@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,7 @@ from scipy.optimize import minimize
 
 from needle_ompl import force
 from needle_ompl.collision import CHECK_SPACING
+from needle_ompl.geometry import arc_apply
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
 
@@ -131,14 +133,20 @@ def plan_fault(problem: NeedleProblem, path: NeedlePath, tolerance: float = 1e-6
 
 
 def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = None,
-           max_solves: int = MAX_SOLVES, max_iterations: int = MAX_ITERATIONS) -> Refinement:
+           max_solves: int = MAX_SOLVES, max_iterations: int = MAX_ITERATIONS,
+           stop: Callable[[], bool] | None = None) -> Refinement:
     """The cheapest valid plan found near ``path`` (module docstring) in at most
     ``max_solves`` solves of at most ``max_iterations`` SLSQP iterations each, stopping early
-    at ``time_limit`` seconds if given (without one the result depends on the input alone);
+    at ``time_limit`` seconds or when ``stop()`` says so, if given (without them the result
+    depends on the input alone);
     ``path`` itself when none is cheaper. A ``path`` that fails :func:`plan_valid` (one of
     OMPL's planners ends within the insertion tolerance) is replaced by any valid result."""
     t0 = time.perf_counter()
     deadline = math.inf if time_limit is None else t0 + time_limit
+
+    def halt() -> bool:
+        return time.perf_counter() >= deadline or (stop is not None and stop())
+
     solves = 0
     best, before = path, plan_cost(problem, path)
     cost = before if plan_valid(problem, path) else math.inf
@@ -150,24 +158,24 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
         queue = [program]
         if program.typed:  # and every segment both rotating and not, the widest band
             queue.append(ChainProgram(problem, start, [both_band(program.kappa_max)] * program.n_seg))
-        while queue and solves < max_solves and time.perf_counter() < deadline:
+        while queue and solves < max_solves and not halt():
             program = queue.pop(0)
             key = tuple((b.low, b.high) for b in program.bands)
             if key in tried:
                 continue
             tried.add(key)
             program.c0 = min(cost, before)
-            theta = _solve(program, deadline, max_iterations)
+            theta = _solve(program, halt, max_iterations)
             solves += 1
             evaluations += program.evaluations
             if theta is None:
                 continue
             candidate = _finished(problem, program.path_of(theta))
-            if not plan_valid(problem, candidate) and time.perf_counter() < deadline:
+            if not plan_valid(problem, candidate) and not halt():
                 # a segment that grew is sampled too sparsely: solve again sampled at its length
                 again = ChainProgram(problem, candidate, _bands_of(program, candidate))
                 again.c0 = program.c0
-                theta = _solve(again, deadline, max_iterations)
+                theta = _solve(again, halt, max_iterations)
                 evaluations += again.evaluations
                 if theta is None:
                     continue
@@ -180,6 +188,19 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                              for bands in _neighbour_bands(program, theta)] + queue
     after = cost if best is not path else before
     return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
+
+
+def warm(problem: NeedleProblem) -> None:
+    """Load refinement's compiled kernels and SLSQP once (one iteration on a short two-arc plan
+    ending at the target), so a planner's first refinement does not pay for it in its budget."""
+    p, R = problem.scene.target, problem.target_rotation
+    frames = [(p, R)]
+    for _ in range(2):
+        frames.append(arc_apply(*frames[-1], 1e-3, 0.0, -5.0))
+    path = NeedlePath(np.full(2, 1e-3), np.zeros(2), np.full(2, 5.0), *frames[-1])
+    program = ChainProgram(problem, path)
+    program.c0 = 1.0
+    _solve(program, lambda: False, 1)
 
 
 def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float) -> Refinement:
@@ -206,11 +227,11 @@ def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float) -> R
     return Refinement(current, before, after, time.perf_counter() - t0, evaluations)
 
 
-def _solve(program: ChainProgram, deadline: float, max_iterations: int) -> np.ndarray | None:
+def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int) -> np.ndarray | None:
     """SLSQP on the program from its start: of the iterates that meet the constraints g >= 0
     (the epigraph rows need not hold: an iterate's cost is its largest term), the cheapest;
     None if none does. Stops after ``max_iterations``, after :data:`STALL` feasible iterates
-    that lower that cost by less than :data:`STALL_TOL` (relative), or at ``deadline``."""
+    that lower that cost by less than :data:`STALL_TOL` (relative), or when ``halt()``."""
     n = program.n_theta
     if n == 0:  # one arc to a fixed pose: nothing to move
         return None
@@ -289,7 +310,7 @@ def _solve(program: ChainProgram, deadline: float, max_iterations: int) -> np.nd
 
     def callback(intermediate_result):
         note(intermediate_result.x)
-        if (best["since"] or 0) >= STALL or time.perf_counter() > deadline:
+        if (best["since"] or 0) >= STALL or halt():
             raise StopIteration
 
     res = minimize(objective, x0, jac=objective_jac, method="SLSQP", bounds=bounds,

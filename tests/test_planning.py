@@ -75,20 +75,23 @@ def test_force_and_length_planners_share_the_first_solution():
 def test_same_seed_same_plan(tmp_path):
     outs = []
     for i in range(2):
-        r = cli("plan", DEFAULT, "--time", 1, "--seed", 7, "--out", tmp_path / f"p{i}.json")
+        r = cli("plan", DEFAULT, "--time", 1, "--seed", 7, "--threads", 1, "--out", tmp_path / f"p{i}.json")
         assert r.returncode == 0, r.stderr
         outs.append(json.loads((tmp_path / f"p{i}.json").read_text()))
-    # the time budget cuts the search at a slightly different point each run; the plans
-    # found at a common improvement index are identical
-    n = min(len(outs[0]["trace"]), len(outs[1]["trace"]))
+    # the time budget cuts the search at a slightly different point each run; the plans of one
+    # tree found at a common improvement index are identical (with several trees sharing c_max
+    # by the clock only a budget in iterations gives one plan: tests/test_tree_pool.py)
+    # (but the last of the shorter run, whose refinement the budget may have cut short)
+    n = min(len(outs[0]["trace"]), len(outs[1]["trace"])) - 1
     assert n >= 1
     for e0, e1 in zip(outs[0]["trace"][:n], outs[1]["trace"][:n], strict=True):
         assert e0["max_force"] == e1["max_force"] and e0["length"] == e1["length"]
     scene = scene_mod.load(DEFAULT)
-    a = planning.plan(scene, "force", "rgrrt", 0.3, seed=5)
-    b = planning.plan(scene, "force", "rgrrt", 0.3, seed=5)
-    m = min(len(a.trace), len(b.trace))
-    assert [e.max_force for e in a.trace[:m]] == [e.max_force for e in b.trace[:m]]
+    a = planning.plan(scene, "force", "rgrrt", seed=5, iterations=30_000)  # a budget in iterations:
+    b = planning.plan(scene, "force", "rgrrt", seed=5, iterations=30_000)  # the whole run is one
+    assert len(a.trace) >= 2
+    assert [e.max_force for e in a.trace] == [e.max_force for e in b.trace]
+    assert np.array_equal(a.path.curvature, b.path.curvature)
 
 
 def blocked_scene(tmp_path):
@@ -170,7 +173,8 @@ def test_plan_can_carry_its_search_tree(tmp_path):
     assert r.returncode == 0, r.stderr
     plan = json.loads(out.read_text())
     edges = np.array(plan["tree"])
-    assert edges.ndim == 3 and edges.shape[1:] == (2, 3) and len(edges) == plan["stats"]["nodes"] - 1
+    nodes = plan["stats"]["trees"][0]["nodes"] if plan["stats"]["threads"] > 1 else plan["stats"]["nodes"]
+    assert edges.ndim == 3 and edges.shape[1:] == (2, 3) and len(edges) == nodes - 1  # tree 0's
     # every edge is a chord of a backward arc of at most the extension step, except the exact
     # connections to the insertion site; the tree is rooted at the target
     lengths = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)

@@ -21,6 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inner planner: rgrrt (default), ompl-rrt, ompl-est, ompl-kpiece")
     parser.add_argument("--time", type=float, default=10.0, metavar="SECONDS", help="time budget")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="search trees in parallel processes sharing c_max (default: every core "
+                        "with rgrrt, 1 with OMPL's planners; 1 for the paper's single-thread figures)")
+    parser.add_argument("--iterations", type=int, default=None, metavar="N",
+                        help="budget in RG-RRT iterations per tree instead of --time seconds: the same "
+                        "seed and --threads then give the same plan")
     parser.add_argument("--no-refine", dest="refine", action="store_false",
                         help="report the search's plans as found (the paper's planner), without "
                         "locally refining each (see `needle-ompl refine`)")
@@ -52,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--epsilon", "", f"must be positive, got {args.epsilon}")
     if args.seed < 0:
         raise InputError("--seed", "", f"must be >= 0, got {args.seed}")
+    threads = _threads(args)
+    if args.iterations is not None and args.iterations < 1:
+        raise InputError("--iterations", "", f"must be >= 1, got {args.iterations}")
+    if args.iterations is not None and args.planner != "rgrrt":
+        raise InputError("--iterations", "", f"counts RG-RRT's iterations; not available with {args.planner}")
     if args.planner not in plugins.names("planners"):
         raise InputError("--planner", "", f"unknown planner {args.planner!r} "
                          f"(known: {', '.join(plugins.names('planners'))})")
@@ -92,9 +103,11 @@ def run(args: argparse.Namespace) -> int:
 
             noise = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
             return plan_for_risk(current, args.planner, args.time, args.seed, args.epsilon, noise, args.alpha,
-                                 on_solution=show, keep_tree=args.tree, refine=args.refine)
+                                 on_solution=show, keep_tree=args.tree, refine=args.refine,
+                                 threads=threads, iterations=args.iterations)
         return planning.plan(current, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
-                             keep_tree=args.tree, refine=args.refine)
+                             keep_tree=args.tree, refine=args.refine, threads=threads,
+                             iterations=args.iterations)
 
     if args.alternatives > 1:
         from ..alternatives import alternatives
@@ -130,12 +143,28 @@ def run(args: argparse.Namespace) -> int:
     return 0 if solved else 3
 
 
+def _threads(args: argparse.Namespace) -> int:
+    """--threads, checked; by default every core with RG-RRT and one with OMPL's planners (their
+    random numbers come from one process-wide generator, so forked copies would search alike)."""
+    import os
+
+    if args.threads is None:
+        return (os.cpu_count() or 1) if args.planner == "rgrrt" else 1
+    if args.threads < 1:
+        raise InputError("--threads", "", f"must be >= 1, got {args.threads}")
+    if args.threads > 1 and args.planner != "rgrrt":
+        raise InputError("--threads", "", f"parallel trees need the rgrrt planner, not {args.planner}")
+    return args.threads
+
+
 def _report(scene, result, plan, args: argparse.Namespace, load_time: float, rank: int | None) -> None:
     """The summary line of one plan (``rank`` among alternatives)."""
     from ..closest import describe
 
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
+    if result.stats.get("threads", 1) > 1:
+        extra += f" in {result.stats['threads']} trees"
     extra += f", scene {load_time:.2f} s, setup {result.stats['setup_time']:.2f} s"
     head = scene.name if rank is None else f"{scene.name} (alternative {rank})"
     if result.solved:
@@ -153,9 +182,13 @@ def _report(scene, result, plan, args: argparse.Namespace, load_time: float, ran
         print(f"solved {head}: max force {plan['max_force']:.4g} mN/mm, "
               f"length {plan['length']:.2f} mm{where}, "
               f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"
-              f"{extra} ({args.planner}, {args.cost}, seed {args.seed}, {args.time:g} s)"
+              f"{extra} ({args.planner}, {args.cost}, seed {args.seed}, {_budget(args)})"
               + (", interrupted" if result.interrupted else "")
               + (f"; closest: {describe(plan['closest'])}" if plan["closest"] else ""))
     else:
-        print(f"no plan for {head} within {args.time:g} s ({args.planner}, {args.cost}, "
+        print(f"no plan for {head} within {_budget(args)} ({args.planner}, {args.cost}, "
               f"seed {args.seed}{extra})")
+
+
+def _budget(args: argparse.Namespace) -> str:
+    return f"{args.iterations} iterations" if args.iterations is not None else f"{args.time:g} s"

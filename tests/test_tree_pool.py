@@ -1,0 +1,109 @@
+"""Parallel search trees sharing c_max (needle_ompl.tree_pool), run for real in forked processes."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from plancheck import check_plan
+
+from needle_ompl import planning
+from needle_ompl.planners.bottleneck import RELAX, SLICE_ITERATIONS
+from needle_ompl.scenes.random_spheres import random_spheres_scene
+
+CLI = [sys.executable, "-m", "needle_ompl.cli"]
+
+
+def test_a_budget_in_iterations_gives_the_same_plan_for_the_same_seed_and_threads():
+    scene = random_spheres_scene(1002)
+    for threads in (1, 2):
+        a = planning.plan(scene, "force", seed=4, threads=threads, iterations=2 * SLICE_ITERATIONS)
+        b = planning.plan(scene, "force", seed=4, threads=threads, iterations=2 * SLICE_ITERATIONS)
+        assert a.solved and b.solved
+        assert np.array_equal(a.path.curvature, b.path.curvature)
+        assert np.array_equal(a.path.length, b.path.length)
+        if threads == 1:  # several trees' improvements merge by the clock; the plan is one
+            assert [e.objective_cost for e in a.trace] == [e.objective_cost for e in b.trace]
+        assert [t["best_cost"] for t in a.stats.get("trees", [])] == [
+            t["best_cost"] for t in b.stats.get("trees", [])]
+        assert a.stats["threads"] == threads
+        assert a.stats["iterations"] >= threads * 2 * SLICE_ITERATIONS
+        check_plan(planning.plan_to_dict(a), scene.to_dict())
+
+
+def test_every_tree_prunes_by_the_cheapest_plan_of_any():
+    """Three trees meet at every slice: at the last meeting each was told the same cheapest
+    cost, that of a plan one of them found, and each prunes at it (times the refined search's
+    relaxation), also the trees whose own plans cost more."""
+    scene = random_spheres_scene(1005)
+    r = planning.plan(scene, "force", seed=3, threads=3, iterations=4 * SLICE_ITERATIONS)
+    trees = r.stats["trees"]
+    assert len(trees) == 3 and r.solved
+    shared = {t["shared_cost"] for t in trees}
+    assert len(shared) == 1 and None not in shared
+    shared_cost = shared.pop()
+    costs = {e.objective_cost for e in r.trace}
+    assert shared_cost in costs or any(t["best_cost"] == shared_cost for t in trees)
+    factor = RELAX["force"] / (1.0 + r.epsilon)
+    for t in trees:
+        own = math.inf if t["best_cost"] is None else t["best_cost"]
+        assert t["threshold"] <= min(own, shared_cost) * factor * (1 + 1e-12)
+    pruned_by_other = [t for t in trees if t["best_cost"] is None or t["best_cost"] > shared_cost]
+    assert pruned_by_other, "every tree found the same cost: the scene shows no sharing"
+    assert all(t["shared_updates"] >= 1 for t in pruned_by_other)
+    assert all(t["threshold"] < t["best_cost"] * factor for t in pruned_by_other if t["best_cost"])
+    # the merged trace is the trees' improvements in time order, each cheaper than the last
+    costs = [e.objective_cost for e in r.trace]
+    assert all(b < a for a, b in zip(costs, costs[1:], strict=False))
+    times = [e.time for e in r.trace]
+    assert times == sorted(times)
+
+
+def test_two_trees_within_a_time_budget():
+    scene = random_spheres_scene(1001)
+    r = planning.plan(scene, "force", time_budget=0.6, seed=0, threads=2)
+    assert r.solved and r.stats["threads"] == 2
+    assert r.stats["wall_time"] < 0.6 + 0.5
+    assert all(t["iterations"] > 0 for t in r.stats["trees"])
+    check_plan(planning.plan_to_dict(r), scene.to_dict())
+    assert math.isfinite(r.stats["first_solution_time"])
+
+
+def cli(*args):
+    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("args, word", [
+    (("--threads", "0"), "--threads"),
+    (("--threads", "2", "--planner", "ompl-rrt"), "--threads"),
+    (("--iterations", "0"), "--iterations"),
+    (("--iterations", "100", "--planner", "ompl-est"), "--iterations"),
+])
+def test_bad_thread_and_iteration_options(tmp_path, args, word):
+    scene = tmp_path / "s.json"
+    import json
+
+    scene.write_text(json.dumps(random_spheres_scene(1001).to_dict()))
+    out = tmp_path / "p.json"
+    r = cli("plan", scene, *args, "--out", out)
+    assert r.returncode == 2 and word in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not out.exists()
+
+
+def test_plan_command_with_threads_and_iterations(tmp_path):
+    import json
+
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps(random_spheres_scene(1001).to_dict()))
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"p{i}.json"
+        r = cli("plan", scene, "--threads", 2, "--iterations", SLICE_ITERATIONS, "--seed", 5, "--out", out)
+        assert r.returncode == 0, r.stderr
+        assert "in 2 trees" in r.stdout and f"{SLICE_ITERATIONS} iterations)" in r.stdout
+        outs.append(json.loads(out.read_text()))
+    assert outs[0]["segments"] == outs[1]["segments"]
+    assert outs[0]["stats"]["threads"] == 2
