@@ -272,3 +272,16 @@ def check_plan_scene(plan: Mapping[str, Any], source: str, insertion: np.ndarray
     for key, value in (("insertion", insertion), ("target", target)):
         if key in info and not np.allclose(np.asarray(info[key], float), value, atol=1e-6):
             raise InputError(source, f"scene.{key}", f"does not match the scene {scene_name}")
+
+
+def read_solved_plan(file: str | Path) -> dict[str, Any]:
+    """A plan file that holds a solution, else InputError naming the file and field: missing,
+    not a plan (``format``), or unsolved (``segments``)."""
+    if not Path(file).is_file():
+        raise InputError(str(file), "", "plan file not found")
+    plan = read_json(file)
+    if not isinstance(plan, Mapping) or plan.get("format") != PLAN_FORMAT:
+        raise InputError(str(file), "format", "not a needle-ompl plan file")
+    if not plan.get("segments"):
+        raise InputError(str(file), "segments", "the plan holds no solution")
+    return dict(plan)

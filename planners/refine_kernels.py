@@ -128,22 +128,6 @@ def arcs_to_point(P, Q, q):
     return arcs, zb
 
 
-@numba.njit(cache=True, inline="always")
-def _arc_point(p, R, kappa, c, s, u, out, k):
-    """The point at signed arc length u of the arc (kappa, phi = atan2(s, c)) from (p, R),
-    written to out[k]."""
-    a = kappa * u
-    if abs(a) < 1e-9:
-        lat = kappa * u * u / 2.0
-        ax = u
-    else:
-        lat = (1.0 - math.cos(a)) / kappa
-        ax = math.sin(a) / kappa
-    dx, dy, dz = lat * c, lat * s, ax
-    for i in range(3):
-        out[k, i] = p[i] + R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
-
-
 @numba.njit(cache=True)
 def chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts, ref_p, ref_R):
     """Samples of every row's whole chain (free segments, then the last arc ``last[b]`` =
@@ -224,12 +208,11 @@ def chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts, ref_p, 
 
 
 @numba.njit(cache=True)
-def chunk_margins(pts, starts, centers, radii, required, low, high, cap, first, chunk_seg, ref):
+def chunk_margins(pts, starts, low, high, cap, first, chunk_seg, ref):
     """Per chunk of samples (chunk c = samples starts[c] .. starts[c+1]-1 of each row of
-    (B, M, 3)): min over its samples of min(min_k |x - c_k| - r_k - required, x - low,
-    high - x), capped at ``cap``: (B, C). Spheres that cannot come within the chunk's best
-    so far (by its bounding ball) are skipped. A row with first[b] = j >= 0 copies the
-    reference margins ``ref`` of the chunks on segments before j (``chunk_seg``)."""
+    (B, M, 3)): min over its samples of the distance to the box low..high (min(x - low,
+    high - x)), capped at ``cap``: (B, C). A row with first[b] = j >= 0 copies the reference
+    margins ``ref`` of the chunks on segments before j (``chunk_seg``)."""
     B, M = pts.shape[0], pts.shape[1]
     C = starts.size
     out = np.empty((B, C))
@@ -238,36 +221,11 @@ def chunk_margins(pts, starts, centers, radii, required, low, high, cap, first, 
             if chunk_seg[c] < first[b]:
                 out[b, c] = ref[c]
                 continue
-            i0 = starts[c]
             i1 = starts[c + 1] if c + 1 < C else M
             best = cap
-            mx, my, mz = 0.0, 0.0, 0.0
-            for i in range(i0, i1):
+            for i in range(starts[c], i1):
                 x, y, z = pts[b, i, 0], pts[b, i, 1], pts[b, i, 2]
-                mx += x
-                my += y
-                mz += z
-                room = min(x - low[0], y - low[1], z - low[2], high[0] - x, high[1] - y, high[2] - z)
-                if room < best:
-                    best = room
-            n = i1 - i0
-            mx, my, mz = mx / n, my / n, mz / n
-            spread = 0.0
-            for i in range(i0, i1):
-                dx, dy, dz = pts[b, i, 0] - mx, pts[b, i, 1] - my, pts[b, i, 2] - mz
-                spread = max(spread, dx * dx + dy * dy + dz * dz)
-            spread = math.sqrt(spread)
-            for k in range(radii.size):
-                dx, dy, dz = mx - centers[k, 0], my - centers[k, 1], mz - centers[k, 2]
-                if math.sqrt(dx * dx + dy * dy + dz * dz) - spread - radii[k] - required >= best:
-                    continue
-                for i in range(i0, i1):
-                    dx = pts[b, i, 0] - centers[k, 0]
-                    dy = pts[b, i, 1] - centers[k, 1]
-                    dz = pts[b, i, 2] - centers[k, 2]
-                    d = math.sqrt(dx * dx + dy * dy + dz * dz) - radii[k] - required
-                    if d < best:
-                        best = d
+                best = min(best, x - low[0], y - low[1], z - low[2], high[0] - x, high[1] - y, high[2] - z)
             out[b, c] = best
     return out
 
@@ -339,8 +297,7 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers
     """
     pts, seg_p, seg_R, base_p, base_R = chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts,
                                                       ref_p, ref_R)
-    margins = chunk_margins(pts, starts, centers[:0], radii[:0], required, low, high, cap, first, chunk_seg,
-                            ref_margins)
+    margins = chunk_margins(pts, starts, low, high, cap, first, chunk_seg, ref_margins)
     clear = sample_clearance(pts, sel, centers, radii, required, cap)
     B = X.shape[0]
     off = 2 if free_dir else 0

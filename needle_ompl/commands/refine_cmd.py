@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..path import PLAN_FORMAT, from_dict, read_json, write_json_atomic
+    from ..path import from_dict, read_solved_plan, write_json_atomic
     from ..planners.refine import plan_fault, refine_for
     from ..planning import path_fields
     from ..problem import NeedleProblem
@@ -28,13 +28,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.time) and args.time > 0):
         raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
-    if not Path(args.plan).is_file():
-        raise InputError(args.plan, "", "plan file not found")
-    plan = read_json(args.plan)
-    if not isinstance(plan, dict) or plan.get("format") != PLAN_FORMAT:
-        raise InputError(args.plan, "format", "not a needle-ompl plan file")
-    if not plan.get("segments"):
-        raise InputError(args.plan, "segments", "the plan holds no solution")
+    plan = read_solved_plan(args.plan)
     objective = args.cost or {"risk": "force"}.get(plan.get("objective"), plan.get("objective"))
     if objective not in ("force", "length"):
         raise InputError(args.plan, "objective", f"force or length, got {plan.get('objective')!r}")

@@ -107,15 +107,11 @@ def describe(block: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..path import PLAN_FORMAT, from_dict, read_json
+    from ..path import from_dict, read_solved_plan
     from ..simulation.risk import assess
 
     spec = spec_from_args(args, args.runs)
-    plan = read_json(args.plan)
-    if not isinstance(plan, dict) or plan.get("format") != PLAN_FORMAT:
-        raise InputError(args.plan, "format", "not a needle-ompl plan file")
-    if not plan.get("segments"):
-        raise InputError(args.plan, "segments", "the plan holds no solution")
+    plan = read_solved_plan(args.plan)
     scene_file, scene = plan_scene_file(plan, args.plan)
     from_dict(plan, args.plan, scene.needle.kappa_max)
     if args.params is not None and not Path(args.params).is_file():

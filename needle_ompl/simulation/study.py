@@ -119,15 +119,9 @@ def check(sim: Simulation) -> None:
 
 def check_plan(sim: Simulation) -> None:
     """The ``--plan`` file is a plan with a solution, valid for the scene and made on it."""
-    from ..path import PLAN_FORMAT, check_plan_scene, from_dict, read_json
+    from ..path import check_plan_scene, from_dict, read_solved_plan
 
-    if not Path(sim.plan).is_file():
-        raise InputError(sim.plan, "", "plan file not found")
-    body = read_json(sim.plan)
-    if not isinstance(body, dict) or body.get("format") != PLAN_FORMAT:
-        raise InputError(sim.plan, "format", "not a needle-ompl plan file")
-    if not body.get("segments"):
-        raise InputError(sim.plan, "segments", "the plan holds no solution")
+    body = read_solved_plan(sim.plan)
     scene = scene_of(sim, 0)
     from_dict(body, sim.plan, scene.needle.kappa_max)
     check_plan_scene(body, sim.plan, scene.insertion, scene.target, sim.scene)
