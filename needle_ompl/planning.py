@@ -148,10 +148,9 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     pool = TreePool.fork(threads - 1, run_child, iterations is not None) if threads > 1 else None  # setup
     setup_time = time.perf_counter() - t_setup
     t0 = time.perf_counter()  # the budget starts once everything is set up
-    if pool is not None:
-        pool.start(t0)
     driver.clock = t0
     if pool is not None:
+        pool.start(t0)
         driver.on_slice = _barrier(pool, driver, on_solution)
     try:
         driver.solve(budget(inner))

@@ -129,6 +129,10 @@ class BottleneckPlanner(ob.Planner):
         self.first_solution_time = None
         self.first_solution = None
         self.refinements = []
+        self.shared_updates = 0
+        self._shared = math.inf
+        self._adopted = None
+        self._reported = 0
 
     def _prepare_inner(self) -> ob.ProblemDefinition:
         if self._pdef is None:

@@ -171,7 +171,8 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
             if theta is None:
                 continue
             candidate = _finished(problem, program.path_of(theta))
-            if not plan_valid(problem, candidate) and not halt():
+            valid = plan_valid(problem, candidate)
+            if not valid and not halt():
                 # a segment that grew is sampled too sparsely: solve again sampled at its length
                 again = ChainProgram(problem, candidate, _bands_of(program, candidate))
                 again.c0 = program.c0
@@ -180,8 +181,9 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                 if theta is None:
                     continue
                 program, candidate = again, _finished(problem, again.path_of(theta))
+                valid = plan_valid(problem, candidate)
             c = plan_cost(problem, candidate)
-            if c < cost and plan_valid(problem, candidate):
+            if c < cost and valid:
                 best, cost = candidate, c
                 if best.n_segments == program.n_seg:
                     queue = [ChainProgram(problem, best, bands)
