@@ -45,8 +45,9 @@ MAX_ITERATIONS = 100
 STALL = 5
 STALL_TOL = 1e-5
 MAX_SOLVES = 3
-"""Solves per refinement (the segment types as given, all of both types, then types next to
-those of each cheaper result)."""
+"""Solves per refinement that gain less than GAIN (the segment types as given, all of both
+types, then types next to those of each cheaper result); a solve that gains more is free."""
+GAIN = 0.01
 NEAR_EDGE = 0.02
 """A segment this close (/ kappa_max) to the edge of its type's band is tried in the next."""
 MORE_SEGMENTS = 1.5
@@ -166,7 +167,7 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
             tried.add(key)
             program.c0 = min(cost, before)
             theta = _solve(program, halt, max_iterations)
-            solves += 1
+            solves += 1  # given back below if the solve gains
             evaluations += program.evaluations
             if theta is None:
                 continue
@@ -184,10 +185,14 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                 valid = plan_valid(problem, candidate)
             c = plan_cost(problem, candidate)
             if c < cost and valid:
+                if c < cost * (1.0 - GAIN):
+                    solves -= 1
                 best, cost = candidate, c
                 if best.n_segments == program.n_seg:
                     queue = [ChainProgram(problem, best, bands)
                              for bands in _neighbour_bands(program, theta)] + queue
+                elif best.tissue is None:  # a segment shrank away: go on from the plan as it is
+                    queue = [ChainProgram(problem, split_segments(best, MIN_SEGMENTS))] + queue
     after = cost if best is not path else before
     return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
 

@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..path import from_dict, read_solved_plan, write_json_atomic
-    from ..planners.refine import plan_fault, refine_for
+    from ..planners.refine import plan_fault, refine_for, warm
     from ..planning import path_fields
     from ..problem import NeedleProblem
     from ..validate import created_folder, output_folder
@@ -40,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
     problem = NeedleProblem(scene, objective)
     if problem.tissue is not None:
         path = problem.tissue.split(path)
+    problem.warm()  # the compiled checks and refinement's kernels loaded (or compiled, on a
+    warm(problem)  # cold cache) before --time starts
     result = refine_for(problem, path, args.time)
     fault = plan_fault(problem, result.path)
     if fault is not None:
