@@ -59,7 +59,7 @@ def chest(tmp_path_factory) -> tuple[Path, Path]:
     """(scene, force plan) on the chest: ribs as obstacle, target deep in the right lung."""
     folder = tmp_path_factory.mktemp("chest")
     path = chest_scene(folder, "ribs", 150.0)
-    result = planning.plan(scene_mod.load(path), "force", "rgrrt", 0.5, seed=1)
+    result = planning.plan(scene_mod.load(path), "force", "rgrrt", seed=1, iterations=20_000)  # any machine
     assert result.solved
     plan = folder / "force.json"
     plan.write_text(json.dumps(planning.plan_to_dict(result)))
@@ -442,17 +442,12 @@ def test_ct_slices_are_cropped_to_the_framed_box(chest):
     box_idx = box @ inv[:3, :3].T + inv[:3, 3]
     shape = np.array(img.data.shape)
     # a box edge on a pixel edge (the plan starts exactly on the insertion point, given in round
-    # numbers) may fall either side in round-off: there the edge's own pixel boundary is taken
+    # numbers) takes no extra row or column
     lo_idx, hi_idx = box_idx.min(axis=0) + 0.5, box_idx.max(axis=0) + 0.5
-    idx0 = [p.corners @ inv[:3, :3].T + inv[:3, 3] for p in built.planes]
-    got_lo = np.min([i.min(axis=0) for i in idx0], axis=0) + 0.5
-    got_hi = np.max([i.max(axis=0) for i in idx0], axis=0) + 0.5
-    lo_idx = np.where(np.abs(lo_idx - np.round(lo_idx)) < 1e-6, np.round(got_lo), lo_idx)
-    hi_idx = np.where(np.abs(hi_idx - np.round(hi_idx)) < 1e-6, np.round(got_hi), hi_idx)
     for p in built.planes:
         a, b = (k for k in range(3) if k != p.axis)
-        start = np.clip(np.floor(lo_idx), 0, shape - 1).astype(int)
-        stop = np.clip(np.ceil(hi_idx), start + 1, shape).astype(int)
+        start = np.clip(np.floor(lo_idx + 1e-6), 0, shape - 1).astype(int)
+        stop = np.clip(np.ceil(hi_idx - 1e-6), start + 1, shape).astype(int)
         idx = p.corners @ inv[:3, :3].T + inv[:3, 3]
         np.testing.assert_allclose(idx[:, p.axis], full[p.name].index, atol=1e-6)
         np.testing.assert_allclose(idx[:, a], [start[a] - 0.5, stop[a] - 0.5] * 2, atol=1e-6)

@@ -159,6 +159,10 @@ def orthogonal_planes(image: Image, point: np.ndarray, window: tuple[float, floa
     return planes
 
 
+EDGE = 1e-6
+"""Pixels: a box edge this close to a pixel edge counts as on it (round-off of the projection)."""
+
+
 def crop_plane(plane: Plane, low: np.ndarray, high: np.ndarray) -> Plane:
     """The pixels of ``plane`` covering the box ``low``..``high`` (mm) seen along the plane's
     normal: the box's eight corners are projected onto the plane (coordinates u, v in 0..1
@@ -173,8 +177,8 @@ def crop_plane(plane: Plane, low: np.ndarray, high: np.ndarray) -> Plane:
     rows, cols = plane.pixels.shape
     cut = []
     for coord, n in ((uv[0], rows), (uv[1], cols)):
-        start = int(np.clip(np.floor(coord.min() * n), 0, n - 1))
-        stop = int(np.clip(np.ceil(coord.max() * n), start + 1, n))
+        start = int(np.clip(np.floor(coord.min() * n + EDGE), 0, n - 1))  # a box edge on a pixel
+        stop = int(np.clip(np.ceil(coord.max() * n - EDGE), start + 1, n))  # edge takes no more
         cut.append((start, stop))
     (r0, r1), (k0, k1) = cut
     pixel_corners = ((r0, k0), (r1, k0), (r0, k1), (r1, k1))
