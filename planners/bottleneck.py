@@ -38,7 +38,16 @@ from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem, path_cost_value
 from needle_ompl.space import read_state
 
-from .refine import MAX_ROUNDS_MORE, STALL_TOL, ZERO_COST, Refinement, more_segments, refine, split_segments
+from .refine import (
+    MAX_ROUNDS_MORE,
+    MAX_SEGMENTS,
+    STALL_TOL,
+    ZERO_COST,
+    Refinement,
+    more_segments,
+    refine,
+    split_segments,
+)
 from .refine import warm as warm_refinement
 
 DEFAULT_EPSILON = 1e-4
@@ -46,8 +55,6 @@ SLICE_ITERATIONS = 40 * 256
 """RG-RRT iterations per slice (some 0.1 s; a multiple of the 256 it runs between two checks
 of its termination condition): polishing rounds and trees meet between slices."""
 SLICE_SECONDS = 0.1
-MAX_POLISH_SEGMENTS = 24
-"""Polishing splits a plan into at most this many segments (a solve's cost grows as n^3)."""
 RELAX = {"force": 1.25, "length": 1.01}
 """With refinement: the search prunes at this multiple of the best refined cost (a sampled
 force plan costs some 20-40 % more than its refined self, so pruning at the refined cost
@@ -287,7 +294,7 @@ class BottleneckPlanner(ob.Planner):
         best, cost = self._polish_source()
         self._polish_level += 1
         start = best if best.tissue is not None else split_segments(
-            best, min(MAX_POLISH_SEGMENTS, more_segments(best.n_segments, self._polish_level)))
+            best, min(MAX_SEGMENTS, more_segments(best.n_segments, self._polish_level)))
         r = refine(prob, start, stop=ptc.eval)
         self.refinements.append(r)
         if not r.after < cost * (1.0 - STALL_TOL):

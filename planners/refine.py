@@ -27,7 +27,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from needle_ompl import force
 from needle_ompl.collision import CHECK_SPACING
@@ -36,6 +35,7 @@ from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
 
 from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band
+from .slsqp import minimize_slsqp
 
 MIN_SEGMENTS = 4
 ZERO_COST = 1e-9
@@ -53,6 +53,10 @@ NEAR_EDGE = 0.02
 MORE_SEGMENTS = 1.5
 """Each round without a gain multiplies the segment count by this (at least two more)."""
 MAX_ROUNDS_MORE = 3
+MAX_SEGMENTS = 24
+"""More segments stop here (a solve's cost grows as n^3)."""
+MAX_ROUNDS = 200
+"""Rounds of :func:`refine_for` at most (a slowly converging plan gains a little each round)."""
 FTOL = 1e-8
 """SLSQP's tolerance on the scaled objective (cost / the input plan's cost)."""
 FEASIBLE = -1e-4
@@ -156,12 +160,15 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
         start = split_segments(path, MIN_SEGMENTS) if path.tissue is None else path
         program = ChainProgram(problem, start)
         tried: set[tuple[tuple[float, float], ...]] = set()
-        queue = [program]
+        queue: list[ChainProgram | tuple[NeedlePath, list[Band] | None]] = [program]
         if program.typed:  # and every segment both rotating and not, the widest band
-            queue.append(ChainProgram(problem, start, [both_band(program.kappa_max)] * program.n_seg))
+            queue.append((start, [both_band(program.kappa_max)] * program.n_seg))
         while queue and solves < max_solves and not halt():
-            program = queue.pop(0)
-            key = tuple((b.low, b.high) for b in program.bands)
+            item = queue.pop(0)  # a program, or the plan and bands of one (made when its turn comes)
+            if not isinstance(item, ChainProgram) and item[1] is not None and _key(item[1]) in tried:
+                continue
+            program = item if isinstance(item, ChainProgram) else ChainProgram(problem, *item)
+            key = _key(program.bands)
             if key in tried:
                 continue
             tried.add(key)
@@ -189,10 +196,9 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                     solves -= 1
                 best, cost = candidate, c
                 if best.n_segments == program.n_seg:
-                    queue = [ChainProgram(problem, best, bands)
-                             for bands in _neighbour_bands(program, theta)] + queue
+                    queue = [(best, bands) for bands in _neighbour_bands(program, theta)] + queue
                 elif best.tissue is None:  # a segment shrank away: go on from the plan as it is
-                    queue = [ChainProgram(problem, split_segments(best, MIN_SEGMENTS))] + queue
+                    queue = [(split_segments(best, MIN_SEGMENTS), None)] + queue
     after = cost if best is not path else before
     return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
 
@@ -210,21 +216,23 @@ def warm(problem: NeedleProblem) -> None:
     _solve(program, lambda: False, 1)
 
 
-def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float) -> Refinement:
-    """Rounds of :func:`refine` for up to ``time_limit`` seconds, each from the last result;
-    a round that gains less than :data:`STALL_TOL` is followed by one with more segments
-    (:func:`more_segments`, the longest halved), up to :data:`MAX_ROUNDS_MORE` such rounds in
-    a row."""
+def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = None,
+               max_rounds: int = MAX_ROUNDS) -> Refinement:
+    """Rounds of :func:`refine`, each from the last result, for up to ``time_limit`` seconds
+    (None: until converged, the result depending on the input alone): a round that gains less
+    than :data:`STALL_TOL` is followed by one with more segments (:func:`more_segments`, the
+    longest halved, up to :data:`MAX_SEGMENTS`), and :data:`MAX_ROUNDS_MORE` such rounds in a
+    row without a gain end it; so do ``max_rounds`` rounds in all."""
     t0 = time.perf_counter()
     before = plan_cost(problem, path)
     current, evaluations, more = path, 0, 0
-    while more <= MAX_ROUNDS_MORE:
-        left = time_limit - (time.perf_counter() - t0)
-        if left <= 0.0:
+    for _ in range(max_rounds):
+        left = math.inf if time_limit is None else time_limit - (time.perf_counter() - t0)
+        if more > MAX_ROUNDS_MORE or left <= 0.0:
             break
         start = current if more == 0 or current.tissue is not None else split_segments(
-            current, more_segments(current.n_segments, more))
-        r = refine(problem, start, left)
+            current, min(MAX_SEGMENTS, more_segments(current.n_segments, more)))
+        r = refine(problem, start, None if time_limit is None else left)
         evaluations += r.evaluations
         gained = r.improved and r.after < r.before * (1.0 - STALL_TOL)
         if r.improved or not plan_valid(problem, current):
@@ -245,9 +253,8 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
     scale = program.scale
     epigraph = not program.length_objective
     values: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-    jacobians: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
-    def value(x):
+    def value(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         key = x[:n].tobytes()
         if key not in values:
             if len(values) > 16:
@@ -256,52 +263,41 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
             values[key] = (F[0], g[0])
         return values[key]
 
-    def jacobian(x):
-        key = x[:n].tobytes()
-        if key not in jacobians:
-            jacobians.clear()
-            jacobians[key] = program.jacobians(x[:n] * scale, *value(x))
-        return jacobians[key]
+    def fill(x: np.ndarray, c: np.ndarray) -> float:  # f(x); c(x) = [t - F, g] or g
+        F, g = value(x)
+        if epigraph:
+            c[: F.size] = x[-1] - F
+            c[F.size:] = g
+            return float(x[-1])
+        c[:] = g
+        return float(F[0])
 
-    if epigraph:
-        unit = np.zeros(n + 1)
-        unit[-1] = 1.0
-
-        def objective(x):
-            return x[-1]
-
-        def objective_jac(x):  # noqa: ARG001 - the epigraph objective is t
-            return unit
-
-        def constraints(x):
-            F, g = value(x)
-            return np.concatenate([x[-1] - F, g])
-
-        def constraints_jac(x):
-            dF, dg = jacobian(x)
-            return np.vstack([np.hstack([-dF, np.ones((dF.shape[0], 1))]),
-                              np.hstack([dg, np.zeros((dg.shape[0], 1))])])
-    else:
-        def objective(x):
-            return value(x)[0][0]
-
-        def objective_jac(x):
-            return jacobian(x)[0][0]
-
-        def constraints(x):
-            return value(x)[1]
-
-        def constraints_jac(x):
-            return jacobian(x)[1]
+    def fill_gradients(x: np.ndarray, grad: np.ndarray, C: np.ndarray) -> None:
+        dF, dg = program.jacobians(x[:n] * scale, *value(x))
+        if epigraph:
+            grad[:] = 0.0
+            grad[-1] = 1.0
+            k = dF.shape[0]
+            C[:k, :n] = -dF
+            C[:k, n] = 1.0
+            C[k:, :n] = dg
+            C[k:, n] = 0.0
+        else:
+            grad[:] = dF[0]
+            C[:, :] = dg
 
     x0 = program.theta0 / scale
+    F0, g0 = value(x0)
+    if not (np.isfinite(F0).all() and np.isfinite(g0).all()):
+        return None  # a start whose terms cannot be evaluated: nothing to descend from
     if epigraph:
-        F0, _ = value(x0)
         x0 = np.append(x0, float(F0.max()) if F0.size else 0.0)
     bounds = program.scaled_bounds() + ([(0.0, None)] if epigraph else [])
+    lower = np.array([np.nan if lo is None else lo for lo, _ in bounds])
+    upper = np.array([np.nan if hi is None else hi for _, hi in bounds])
     best: dict[str, object] = {"value": np.inf, "x": None, "since": None}
 
-    def note(x) -> None:  # the cheapest iterate by its true cost (max F, not t) among the feasible
+    def note(x: np.ndarray) -> None:  # the cheapest feasible iterate by its true cost (max F, not t)
         F, g = value(x)
         cost = (F.max() if F.size else 0.0) if epigraph else F[0]
         if not (g.size == 0 or g.min() >= FEASIBLE):
@@ -315,15 +311,12 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
 
     note(x0)
 
-    def callback(intermediate_result):
-        note(intermediate_result.x)
-        if (best["since"] or 0) >= STALL or halt():
-            raise StopIteration
+    def callback(x: np.ndarray) -> bool:
+        note(x)
+        return (best["since"] or 0) >= STALL or halt()
 
-    res = minimize(objective, x0, jac=objective_jac, method="SLSQP", bounds=bounds,
-                   constraints=[{"type": "ineq", "fun": constraints, "jac": constraints_jac}],
-                   callback=callback, options={"maxiter": max_iterations, "ftol": FTOL})
-    note(res.x)
+    rows = (F0.size if epigraph else 0) + g0.size
+    note(minimize_slsqp(fill, fill_gradients, x0, lower, upper, rows, max_iterations, FTOL, callback))
     return None if best["x"] is None else np.asarray(best["x"])[:n] * scale
 
 
@@ -353,6 +346,10 @@ def _finished(problem: NeedleProblem, path: NeedlePath) -> NeedlePath:
         path = NeedlePath(path.curvature[keep], path.bend_angle[keep], path.length[keep],
                           path.start_position, path.start_rotation)
     return path if problem.tissue is None else problem.tissue.split(path)
+
+
+def _key(bands: list[Band]) -> tuple[tuple[float, float], ...]:
+    return tuple((b.low, b.high) for b in bands)
 
 
 def _bands_of(program: ChainProgram, path: NeedlePath) -> list[Band] | None:

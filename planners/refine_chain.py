@@ -162,6 +162,9 @@ class ChainProgram:
         clear0 = problem.world.clearance(pts0) - self.required
         self.near = np.flatnonzero(clear0 < NEAR_CLEARANCE).astype(np.int64)
         """The samples whose clearance is a constraint: those within NEAR_CLEARANCE of it."""
+        ends = np.cumsum(self.counts + 1)
+        self.near_seg = np.searchsorted(ends, self.near, side="right").astype(np.int64)
+        """The segment each of those samples lies on."""
         tis = path.tissue
         if tis is None:
             n = self.n_seg
@@ -228,13 +231,13 @@ class ChainProgram:
         s = self.problem.scene
         P = self.problem.params
         centers, radii = self.spheres if self.spheres is not None else (np.zeros((0, 3)), np.zeros(0))
-        F, g, pts, seg_p, seg_R, base_p, base_R, margins = program_rows(
+        F, g, pts, seg_p, seg_R, base_p, base_R, margins, clear = program_rows(
             X, last, zb, self.free_dir, self.target, self.R0, self.counts, self.chunks, self.near, centers,
             radii,
             self.required, s.bounds_low, s.bounds_high, CAP, self.bands[-1].low, self.bands[-1].high,
             self.kappa_max, self.max_length, *self.entry_cone, *self.target_cone, self.length_objective,
             self.rot_type, self.norot_type, P.is_single, P.F_p_rot, P.F_p_norot, *self.tissue, self.c0,
-            np.full(X.shape[0], -1) if first is None else first, self.chunk_seg,
+            np.full(X.shape[0], -1) if first is None else first, self.chunk_seg, self.near_seg,
             *(reference if reference is not None else _no_reference(self.n_seg)))
         groups = [g]
         B = pts.shape[0]
@@ -247,7 +250,7 @@ class ChainProgram:
         if self.skin is not None:
             groups.append(self._skin_entry(base_p, base_R))
         g = np.concatenate(groups, axis=1) if len(groups) > 1 else g
-        return F, g, (pts[0], seg_p[0], seg_R[0], margins[0])
+        return F, g, (pts[0], seg_p[0], seg_R[0], margins[0], clear[0])
 
     def _inside(self, pts: np.ndarray) -> np.ndarray | None:
         """Body-side margin at every sample on a patch (plane) or the skin (depth), else None."""
@@ -278,6 +281,6 @@ class ChainProgram:
         return (Fs - F).T / FD_STEP, (gs - g).T / FD_STEP
 
 
-def _no_reference(n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _no_reference(n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Empty reference arrays (no row reuses another's)."""
-    return np.zeros((1, 3)), np.zeros((n_seg, 3)), np.zeros((n_seg, 3, 3)), np.zeros(1)
+    return np.zeros((1, 3)), np.zeros((n_seg, 3)), np.zeros((n_seg, 3, 3)), np.zeros(1), np.zeros(1)

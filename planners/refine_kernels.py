@@ -231,12 +231,17 @@ def chunk_margins(pts, starts, low, high, cap, first, chunk_seg, ref):
 
 
 @numba.njit(cache=True)
-def sample_clearance(pts, sel, centers, radii, required, cap):
-    """min_k |x - c_k| - r_k - required at the samples ``sel`` of every row, capped: (B, K)."""
+def sample_clearance(pts, sel, centers, radii, required, cap, first, sel_seg, ref):
+    """min_k |x - c_k| - r_k - required at the samples ``sel`` of every row, capped: (B, K).
+    A row with first[b] = j >= 0 copies the reference values ``ref`` of the samples on
+    segments before j (``sel_seg``)."""
     B = pts.shape[0]
     out = np.empty((B, sel.size))
     for b in range(B):
         for q in range(sel.size):
+            if sel_seg[q] < first[b]:
+                out[b, q] = ref[q]
+                continue
             i = sel[q]
             best = cap
             for k in range(radii.size):
@@ -283,10 +288,11 @@ def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_r
 def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers, radii, required, low, high,
                  cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos, target_axis,
                  target_cos, length_objective, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot,
-                 mu_norot, f_c, c0, first, chunk_seg, ref_pts, ref_p, ref_R, ref_margins):
+                 mu_norot, f_c, c0, first, chunk_seg, sel_seg, ref_pts, ref_p, ref_R, ref_margins, ref_clear):
     """Objective part F (B, nF) and constraints g >= 0 (B, nG) of every row of variables X
     with its last arc ``last`` (and zb) given, plus the samples, the segments' tip-end frames,
-    the base frames and the chunk margins (``first`` and the references: :func:`chain_samples`).
+    the base frames, the chunk margins and the sphere clearances (``first`` and the
+    references: :func:`chain_samples`).
 
     g = [chunk margins (bounds), clearance from the spheres at the samples ``sel``, zb, the last
     arc's curvature above band_lo and below band_hi (/ kappa_max), (max_length - L) / max_length,
@@ -298,7 +304,7 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers
     pts, seg_p, seg_R, base_p, base_R = chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts,
                                                       ref_p, ref_R)
     margins = chunk_margins(pts, starts, low, high, cap, first, chunk_seg, ref_margins)
-    clear = sample_clearance(pts, sel, centers, radii, required, cap)
+    clear = sample_clearance(pts, sel, centers, radii, required, cap, first, sel_seg, ref_clear)
     B = X.shape[0]
     off = 2 if free_dir else 0
     m = (X.shape[1] - off) // 3
@@ -338,4 +344,4 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers
     else:
         F = force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot, mu_norot,
                         f_c) / c0
-    return F, g, pts, seg_p, seg_R, base_p, base_R, margins
+    return F, g, pts, seg_p, seg_R, base_p, base_R, margins, clear

@@ -18,7 +18,8 @@ On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene 
   what a second core buys).
 
 Then the first solution from a fresh process (``needle-ompl plan --time 0.05``, five
-processes) and the time of one refinement of each scene's first sampled solution (median).
+processes) and the time of one refinement of each scene's sampled plan after 2,560
+iterations (the fastest of three runs each; median over scenes).
 Single-tree runs go two at a time (--workers) in a spawn pool whose workers plan once first
 (numba's cache); the speed runs go one at a time. Prints the ratios (medians and worst) and
 writes every record as JSON (--out, default docs/convergence_bench.json).
@@ -40,6 +41,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LEVEL = 1.05
+REFINE_ITERATIONS = 2560
 
 
 def _init() -> None:
@@ -75,8 +77,10 @@ def _run(job: tuple[str, int, int, float, int]) -> dict:
             "iterations": r.stats.get("iterations")}
 
 
-def _refine_times(scenes: int) -> list[float]:
-    """Seconds of one refinement of each scene's first sampled solution (after one warm-up)."""
+def _refine_times(scenes: int, repeats: int = 3) -> list[float]:
+    """Seconds of one refinement of each scene's sampled plan after REFINE_ITERATIONS RG-RRT
+    iterations (seed 0, unrefined: the same plans on any machine), the fastest of
+    ``repeats`` runs each (after one warm-up)."""
     from needle_ompl.planners.refine import refine
     from needle_ompl.planning import plan
     from needle_ompl.problem import NeedleProblem
@@ -85,15 +89,18 @@ def _refine_times(scenes: int) -> list[float]:
     jobs = []
     for i in range(scenes):
         scene = random_spheres_scene(i)
-        r = plan(scene, "force", "rgrrt", 0.01, 0, refine=False)
+        r = plan(scene, "force", "rgrrt", 10.0, 0, refine=False, iterations=REFINE_ITERATIONS)
         if r.path is not None:
             jobs.append((NeedleProblem(scene, "force"), r.path))
     refine(*jobs[0])
     out = []
     for problem, path in jobs:
-        t0 = time.perf_counter()
-        refine(problem, path)
-        out.append(time.perf_counter() - t0)
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            refine(problem, path)
+            best = min(best, time.perf_counter() - t0)
+        out.append(best)
     return out
 
 

@@ -130,12 +130,15 @@ def reconnected(problem: NeedleProblem, tip: tuple[np.ndarray, np.ndarray],
 
 
 def test_no_perturbation_of_a_refined_plan_lowers_its_cost(sphere_plans):
-    """Every parameter of every arc but the connecting one, moved by a range of steps each way
+    """Each plan refined until converged (the planner's budget may end its polishing midway):
+    every parameter of every arc but the connecting one, moved by a range of steps each way
     (the last arc re-solved so the plan stays connected): no valid neighbour is 0.5 % cheaper."""
     steps = {0: (1e-4, 1e-3, 4e-3), 1: (1e-3, 1e-2, 5e-2), 2: (0.01, 0.1, 1.0)}
     for _, problem, result in sphere_plans:
-        path = result.path
+        refined = refine_for(problem, result.path)
+        path = refined.path
         cost = plan_cost(problem, path)
+        assert cost == pytest.approx(refined.after, rel=1e-12) and cost <= result.trace[-1].objective_cost
         tip = path.end_pose()
         segs = backward_parameters(path)[:-1]
         tried = 0
@@ -254,6 +257,15 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     check_plan(after, scene.to_dict())
     r = cli("refine", raw, "--cost", "length", "--time", 0.3)
     assert r.returncode == 0 and "(length)" in r.stdout
+    converged = []
+    for k in range(2):  # until converged: the same plan from the same plan, on any machine
+        out = tmp_path / f"converged{k}.json"
+        r = cli("refine", raw, "--converge", "--out", out)
+        assert r.returncode == 0, r.stderr
+        converged.append(json.loads(out.read_text()))
+    assert converged[0]["segments"] == converged[1]["segments"]
+    assert converged[0]["max_force"] < before["max_force"]
+    check_plan(converged[0], scene.to_dict())
 
 
 def test_refine_command_rejects_bad_input(tmp_path):

@@ -11,8 +11,11 @@ from ..errors import InputError
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plan", metavar="PLAN.json", help="plan file (its scene.source is the scene)")
-    parser.add_argument("--time", type=float, default=1.0, metavar="SECONDS",
+    budget = parser.add_mutually_exclusive_group()
+    budget.add_argument("--time", type=float, default=1.0, metavar="SECONDS",
                         help="longest refinement (default 1 s; it stops earlier once rounds stop gaining)")
+    budget.add_argument("--converge", action="store_true",
+                        help="refine until rounds stop gaining, however long (a result of the plan alone)")
     parser.add_argument("--cost", choices=("force", "length"), default=None,
                         help="objective (default: the plan's; a risk plan refines for force)")
     parser.add_argument("--out", metavar="OUT.json", help="write the refined plan here (default: print only)")
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         path = problem.tissue.split(path)
     problem.warm()  # the compiled checks and refinement's kernels loaded (or compiled, on a
     warm(problem)  # cold cache) before --time starts
-    result = refine_for(problem, path, args.time)
+    result = refine_for(problem, path, None if args.converge else args.time)
     fault = plan_fault(problem, result.path)
     if fault is not None:
         raise InputError(args.plan, "segments", f"no valid plan near this one: {fault}")
