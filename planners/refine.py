@@ -359,8 +359,9 @@ def _bands_of(program: ChainProgram, path: NeedlePath) -> list[Band] | None:
 
 def _neighbour_bands(program: ChainProgram, theta: np.ndarray) -> list[list[Band]]:
     """For each segment whose curvature ends within :data:`NEAR_EDGE` kappa_max of an edge
-    its band shares with another, the bands with that segment moved across, the segments
-    nearest the base first (they carry the largest force; the typed double model only)."""
+    its band shares with another, the bands with that segment moved across: the segments
+    closest to their edge first (a segment the solve pinned there wants to cross), then those
+    nearest the base (they carry the largest force; the typed double model only)."""
     if not program.typed:
         return []
     last, _ = program.last_arcs(theta[None, :])
@@ -374,5 +375,5 @@ def _neighbour_bands(program: ChainProgram, theta: np.ndarray) -> list[list[Band
                 moved = bands_for(np.array([edge * (1.0 + step * 10 * BAND_EPS)]), kmax, True)[0]
                 bands = list(program.bands)
                 bands[j] = moved
-                out.append(bands)
-    return out
+                out.append((abs(k - edge) / kmax, len(out), bands))
+    return [bands for _, _, bands in sorted(out, key=lambda o: o[:2])]

@@ -166,14 +166,11 @@ def free_scene(target, direction, model="shear-double") -> Scene:
                  bounds_high=np.array([60.0, 60.0, 140.0]))
 
 
-@pytest.mark.parametrize("model", [
-    pytest.param("shear-double", marks=pytest.mark.xfail(strict=True, reason=(
-        "the double model's segment types make refinement combinatorial: one of the four starts "
-        "ends in another type assignment (1.628 against 1.570 mN/mm)"))),
-    "force-single"])
+@pytest.mark.parametrize("model", ["shear-double", "force-single"])
 def test_obstacle_free_refinements_from_different_plans_agree(model):
     """A target pose off the straight line, no obstacles: plans found with different seeds
-    (different shapes and costs) refine to the same cost within 0.5 %."""
+    (different shapes and costs) refine until converged to the same cost within 0.5 % (with
+    the double model, across its segment types' band edges)."""
     scene = free_scene([20.0, 0.0, 100.0], [0.35, 0.0, 1.0], model)
     problem = NeedleProblem(scene, "force")
     costs, starts = [], []
@@ -181,7 +178,7 @@ def test_obstacle_free_refinements_from_different_plans_agree(model):
         r = planned(scene, seed=seed, refine_plans=False, iterations=3000)  # the same starts on any machine
         assert r.solved
         starts.append(plan_cost(problem, r.path))
-        out = refine(problem, r.path)
+        out = refine_for(problem, r.path)
         assert plan_valid(problem, out.path)
         costs.append(out.after)
     assert max(starts) > 1.02 * min(starts)  # the starts differ
