@@ -196,7 +196,8 @@ def tree_seed(seed: int, k: int) -> int:
 def _tree_stats(inner, driver) -> dict[str, Any]:
     """One tree's statistics: its first solution, refinements and the inner planner's counts."""
     out = {"first_solution_time": driver.first_solution_time, "first_solution": driver.first_solution,
-           "refinements": len(driver.refinements), "refine_time": sum(r.time for r in driver.refinements),
+           "refinements": len(driver.refinements), "polishings": driver.polishings,
+           "refine_time": sum(r.time for r in driver.refinements),
            "shared_updates": driver.shared_updates, "best_cost": driver.trace[-1].objective_cost
            if driver.trace else None, "threshold": driver.problem.threshold.value,
            "shared_cost": None if math.isinf(driver.shared_cost) else driver.shared_cost}
@@ -211,7 +212,7 @@ def _pooled(trees: list[dict[str, Any]]) -> dict[str, Any]:
     first = min(firsts, key=lambda t: t["first_solution_time"]) if firsts else trees[0]
     out: dict[str, Any] = {"first_solution_time": first["first_solution_time"],
                            "first_solution": first["first_solution"]}
-    for key in ("refinements", "refine_time", "iterations", "restarts", "nodes", "solve_time"):
+    for key in ("refinements", "polishings", "refine_time", "iterations", "restarts", "nodes", "solve_time"):
         if all(key in t for t in trees):
             out[key] = sum(t[key] for t in trees)
     out["trees"] = trees

@@ -102,6 +102,8 @@ class BottleneckPlanner(ob.Planner):
         """The search's first solution before refinement: its ``max_force`` and ``length``."""
         self.refinements: list[Refinement] = []
         """Every refinement run (of every solution the search returned), in order."""
+        self.polishings = 0
+        """How many of those were polishing rounds of the best plan."""
         self.on_slice: Callable[[list[TraceEntry], list[NeedlePath]], float] | None = None
         """Set by a pool of trees (:mod:`needle_ompl.tree_pool`): called at the end of every
         slice with the improvements since the last call; returns the cheapest cost of any tree."""
@@ -136,6 +138,7 @@ class BottleneckPlanner(ob.Planner):
         self.first_solution_time = None
         self.first_solution = None
         self.refinements = []
+        self.polishings = 0
         self.shared_updates = 0
         self._shared = math.inf
         self._adopted = None
@@ -166,6 +169,7 @@ class BottleneckPlanner(ob.Planner):
         pdef.clearSolutionPaths()
         self._t0 = self.clock or time.perf_counter()  # like ompl.tools.Benchmark, time the search only
         self._polish_level = 0
+        self._polished = -1
         solved = False
         while not ptc.eval():
             sliced = self.on_slice is not None or self._polishing()
@@ -288,15 +292,20 @@ class BottleneckPlanner(ob.Planner):
     def _polish(self, ptc) -> bool:
         """One polishing round: the best plan with more segments the more rounds since its
         last gain (:func:`refine.more_segments`, its longest halved), refined; reported if it
-        gains more than STALL_TOL. After MAX_ROUNDS_MORE rounds without a gain, no more until a
-        new best."""
+        gains more than STALL_TOL. After MAX_ROUNDS_MORE rounds without a gain, or once a round
+        would start from as many segments as the last, no more until a new best."""
         prob = self.problem
         best, cost = self._polish_source()
         self._polish_level += 1
         start = best if best.tissue is not None else split_segments(
             best, min(MAX_SEGMENTS, more_segments(best.n_segments, self._polish_level)))
+        if self._polish_level > 1 and start.n_segments == self._polished:
+            self._polish_level = MAX_ROUNDS_MORE + 1  # as many segments as the last round: nothing new
+            return False
+        self._polished = start.n_segments
         r = refine(prob, start, stop=ptc.eval)
         self.refinements.append(r)
+        self.polishings += 1
         if not r.after < cost * (1.0 - STALL_TOL):
             return False
         self._polish_level = 0

@@ -222,16 +222,20 @@ def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float | Non
     (None: until converged, the result depending on the input alone): a round that gains less
     than :data:`STALL_TOL` is followed by one with more segments (:func:`more_segments`, the
     longest halved, up to :data:`MAX_SEGMENTS`), and :data:`MAX_ROUNDS_MORE` such rounds in a
-    row without a gain end it; so do ``max_rounds`` rounds in all."""
+    row without a gain end it, as does one that would start from as many segments as the last
+    (nothing new to try); so do ``max_rounds`` rounds in all."""
     t0 = time.perf_counter()
     before = plan_cost(problem, path)
-    current, evaluations, more = path, 0, 0
+    current, evaluations, more, previous = path, 0, 0, -1
     for _ in range(max_rounds):
         left = math.inf if time_limit is None else time_limit - (time.perf_counter() - t0)
         if more > MAX_ROUNDS_MORE or left <= 0.0:
             break
         start = current if more == 0 or current.tissue is not None else split_segments(
             current, min(MAX_SEGMENTS, more_segments(current.n_segments, more)))
+        if more > 0 and start.n_segments == previous:
+            break  # no more segments to add (the cap, or a heterogeneous tissue's own cuts)
+        previous = start.n_segments
         r = refine(problem, start, None if time_limit is None else left)
         evaluations += r.evaluations
         gained = r.improved and r.after < r.before * (1.0 - STALL_TOL)

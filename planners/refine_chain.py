@@ -230,20 +230,21 @@ class ChainProgram:
         last, zb = self.last_arcs(X)
         s = self.problem.scene
         P = self.problem.params
-        centers, radii = self.spheres if self.spheres is not None else (np.zeros((0, 3)), np.zeros(0))
+        spheres = self.spheres is not None
+        centers, radii = self.spheres if spheres else (np.zeros((0, 3)), np.zeros(0))
+        sel, sel_seg = (self.near, self.near_seg) if spheres else (_NONE, _NONE)  # else: the world's, below
         F, g, pts, seg_p, seg_R, base_p, base_R, margins, clear = program_rows(
-            X, last, zb, self.free_dir, self.target, self.R0, self.counts, self.chunks, self.near, centers,
-            radii,
+            X, last, zb, self.free_dir, self.target, self.R0, self.counts, self.chunks, sel, centers, radii,
             self.required, s.bounds_low, s.bounds_high, CAP, self.bands[-1].low, self.bands[-1].high,
             self.kappa_max, self.max_length, *self.entry_cone, *self.target_cone, self.length_objective,
             self.rot_type, self.norot_type, P.is_single, P.F_p_rot, P.F_p_norot, *self.tissue, self.c0,
-            np.full(X.shape[0], -1) if first is None else first, self.chunk_seg, self.near_seg,
+            np.full(X.shape[0], -1) if first is None else first, self.chunk_seg, sel_seg,
             *(reference if reference is not None else _no_reference(self.n_seg)))
         groups = [g]
         B = pts.shape[0]
-        if self.spheres is None and self.near.size:
-            clear = self.problem.world.clearance(pts[:, self.near].reshape(-1, 3)).reshape(B, -1)
-            groups.append(np.minimum(clear - self.required, CAP))
+        if not spheres and self.near.size:
+            world = self.problem.world.clearance(pts[:, self.near].reshape(-1, 3)).reshape(B, -1)
+            groups.append(np.minimum(world - self.required, CAP))
         inside = self._inside(pts)
         if inside is not None:
             groups.append(np.minimum.reduceat(np.minimum(inside, CAP), self.chunks, axis=1))
@@ -279,6 +280,10 @@ class ChainProgram:
         X += np.diag(FD_STEP * self.scale)
         Fs, gs = self.evaluate(X, self.first, reference)
         return (Fs - F).T / FD_STEP, (gs - g).T / FD_STEP
+
+
+_NONE = np.zeros(0, np.int64)
+"""No samples: the sphere kernel's selection in a world of other obstacles."""
 
 
 def _no_reference(n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

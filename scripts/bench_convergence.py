@@ -19,10 +19,12 @@ On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene 
 
 Then the first solution from a fresh process (``needle-ompl plan --time 0.05``, five
 processes) and the time of one refinement of each scene's sampled plan after 2,560
-iterations (the fastest of three runs each; median over scenes).
-Single-tree runs go two at a time (--workers) in a spawn pool whose workers plan once first
-(numba's cache); the speed runs go one at a time. Prints the ratios (medians and worst) and
-writes every record as JSON (--out, default docs/convergence_bench.json).
+iterations (the fastest of three runs each; median over scenes); also each planner's cost at
+1 s, 10 s and --long s over the scene's best known (the lowest cost of any force run of the
+scene in this benchmark, every seed). Single-tree runs go two at a time (--workers) in a
+spawn pool whose workers plan once first (numba's cache); the speed runs go one at a time.
+Prints the ratios (medians and worst) and writes every record as JSON (--out, default
+docs/convergence_bench.json).
 """
 
 from __future__ import annotations
@@ -149,6 +151,16 @@ def main() -> int:
     own_long = {(i, s): _cost_at(by["refined", i, s]["trace"], args.long) for i, s in pairs}
     per_scene: dict[str, list[float]] = {"refined 1 s": [], f"refined {args.long:g} s": [],
                                          "baseline 1 s": [], "length refined 1 s": []}
+    known = {}  # the issue's "best known": the lowest force cost of any run of the scene
+    for r in records:
+        if not r["kind"].startswith("length"):
+            key = r["scene"]
+            known[key] = min(known.get(key, math.inf), _cost_at(r["trace"], math.inf))
+    for kind in ("baseline", "refined"):
+        for t in (1.0, 10.0, args.long):
+            per_scene[f"{kind} {t:g} s / best known"] = [
+                _cost_at(by[kind, i, s]["trace"], t) / known[i] for i, s in pairs
+                if math.isfinite(known[i]) and known[i] > 0]
     speedups, speedups_own = [], []
     for i, s in pairs:
         base = best_base[i, s]
@@ -168,7 +180,7 @@ def main() -> int:
     print(f"{args.scenes} scenes x {args.seeds} seeds, force objective unless said; cost / the baseline's "
           f"best at {args.long:g} s ({time.perf_counter() - t0:.0f} s):")
     for name, vals in per_scene.items():
-        print(f"  {name:22s} {_summary(vals)}")
+        print(f"  {name:30s} {_summary(vals)}")
     for name, vals in (("baseline", speedups), ("refined", speedups_own)):
         print(f"  speed-up --threads 2 vs 1, time to {LEVEL} x the {name} {args.long:g}-s cost: "
               f"{_summary(vals)}")
