@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.optimize._slsqplib import slsqp
+from scipy.optimize._slsqplib import slsqp  # scipy >= 1.16 (pyproject.toml)
 
 
 def minimize_slsqp(values: Callable[[np.ndarray, np.ndarray], float],
