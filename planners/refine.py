@@ -40,6 +40,8 @@ from .slsqp import minimize_slsqp
 MIN_SEGMENTS = 4
 ZERO_COST = 1e-9
 """A plan this cheap (a straight needle up to round-off, mN/mm) is left as it is."""
+STRAIGHT_KAPPA = 1e-9
+"""A solved curvature below this (1/mm; round-off of a straight segment) is tried as 0."""
 MAX_ITERATIONS = 100
 """SLSQP iterations per solve."""
 STALL = 5
@@ -158,16 +160,16 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
     evaluations = 0
     if before > ZERO_COST and path.n_segments > 0:
         start = split_segments(path, MIN_SEGMENTS) if path.tissue is None else path
-        program = ChainProgram(problem, start)
         tried: set[tuple[tuple[float, float], ...]] = set()
-        queue: list[ChainProgram | tuple[NeedlePath, list[Band] | None]] = [program]
-        if program.typed:  # and every segment both rotating and not, the widest band
-            queue.append((start, [both_band(program.kappa_max)] * program.n_seg))
+        # the plans and bands (None: the plan's own) of the programs to solve, each made when its turn comes
+        queue: list[tuple[NeedlePath, list[Band] | None]] = [(start, None)]
+        if not (problem.length_cost or problem.params.is_single):  # typed: also every segment of both types
+            queue.append((start, [both_band(problem.scene.needle.kappa_max)] * start.n_segments))
         while queue and solves < max_solves and not halt():
-            item = queue.pop(0)  # a program, or the plan and bands of one (made when its turn comes)
-            if not isinstance(item, ChainProgram) and item[1] is not None and _key(item[1]) in tried:
+            plan, bands = queue.pop(0)
+            if bands is not None and _key(bands) in tried:
                 continue
-            program = item if isinstance(item, ChainProgram) else ChainProgram(problem, *item)
+            program = ChainProgram(problem, plan, bands)
             key = _key(program.bands)
             if key in tried:
                 continue
@@ -180,6 +182,10 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                 continue
             candidate = _finished(problem, program.path_of(theta))
             valid = plan_valid(problem, candidate)
+            straight = _straightened(candidate)
+            if (straight is not None and plan_valid(problem, straight)
+                    and plan_cost(problem, straight) <= plan_cost(problem, candidate)):
+                candidate, valid = straight, True
             if not valid and not halt():
                 # a segment that grew is sampled too sparsely: solve again sampled at its length
                 again = ChainProgram(problem, candidate, _bands_of(program, candidate))
@@ -350,6 +356,17 @@ def _finished(problem: NeedleProblem, path: NeedlePath) -> NeedlePath:
         path = NeedlePath(path.curvature[keep], path.bend_angle[keep], path.length[keep],
                           path.start_position, path.start_rotation)
     return path if problem.tissue is None else problem.tissue.split(path)
+
+
+def _straightened(path: NeedlePath) -> NeedlePath | None:
+    """The plan with its curvatures below :data:`STRAIGHT_KAPPA` set to 0 (a straight needle
+    costs exactly 0), None if it has none; it moves the tip by up to kappa L^2 / 2, so the
+    caller checks it again."""
+    small = (path.curvature > 0.0) & (path.curvature < STRAIGHT_KAPPA)
+    if not small.any():
+        return None
+    return NeedlePath(np.where(small, 0.0, path.curvature), path.bend_angle, path.length,
+                      path.start_position, path.start_rotation, path.tissue)
 
 
 def _key(bands: list[Band]) -> tuple[tuple[float, float], ...]:
