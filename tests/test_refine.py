@@ -169,9 +169,10 @@ def free_scene(target, direction, model="shear-double") -> Scene:
 @pytest.mark.parametrize("model", [
     "shear-double",
     pytest.param("force-single", marks=pytest.mark.xfail(
-        reason="known failure: after the full suite (not alone) one of the four starts converges "
-               "0.68 % above the others (0.9486 vs 0.9422 mN/mm), so the starts depend on the "
-               "process's history and one local minimum is not escaped", strict=False)),
+        reason="known failure: with multi-threaded BLAS (OMP_NUM_THREADS unset on 2 cores) the "
+               "round-off of SLSQP's steps differs and one of the four starts converges 0.68 % above "
+               "the others (0.9486 vs 0.9422 mN/mm), a local minimum refinement does not escape; "
+               "with OMP_NUM_THREADS=1 all four agree", strict=False)),
 ])
 def test_obstacle_free_refinements_from_different_plans_agree(model):
     """A target pose off the straight line, no obstacles: plans found with different seeds
