@@ -34,7 +34,7 @@ from needle_ompl.geometry import arc_apply
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
 
-from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band
+from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band, types_matter
 from .slsqp import minimize_slsqp
 
 MIN_SEGMENTS = 4
@@ -163,7 +163,7 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
         tried: set[tuple[tuple[float, float], ...]] = set()
         # the plans and bands (None: the plan's own) of the programs to solve, each made when its turn comes
         queue: list[tuple[NeedlePath, list[Band] | None]] = [(start, None)]
-        if not (problem.length_cost or problem.params.is_single):  # typed: also every segment of both types
+        if types_matter(problem):  # also every segment of both types, the widest band
             queue.append((start, [both_band(problem.scene.needle.kappa_max)] * start.n_segments))
         while queue and solves < max_solves and not halt():
             plan, bands = queue.pop(0)
@@ -182,10 +182,12 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                 continue
             candidate = _finished(problem, program.path_of(theta))
             valid = plan_valid(problem, candidate)
+            c = plan_cost(problem, candidate)
             straight = _straightened(candidate)
-            if (straight is not None and plan_valid(problem, straight)
-                    and plan_cost(problem, straight) <= plan_cost(problem, candidate)):
-                candidate, valid = straight, True
+            if straight is not None and plan_valid(problem, straight):
+                c_straight = plan_cost(problem, straight)
+                if c_straight <= c:
+                    candidate, valid, c = straight, True, c_straight
             if not valid and not halt():
                 # a segment that grew is sampled too sparsely: solve again sampled at its length
                 again = ChainProgram(problem, candidate, _bands_of(program, candidate))
@@ -196,7 +198,7 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
                     continue
                 program, candidate = again, _finished(problem, again.path_of(theta))
                 valid = plan_valid(problem, candidate)
-            c = plan_cost(problem, candidate)
+                c = plan_cost(problem, candidate)
             if c < cost and valid:
                 if c < cost * (1.0 - GAIN):
                     solves -= 1

@@ -72,6 +72,11 @@ def both_band(kappa_max: float) -> Band:
     return Band(NONROTATING_MIN_FRACTION * kappa_max, ROTATING_MAX_FRACTION * kappa_max)
 
 
+def types_matter(problem: NeedleProblem) -> bool:
+    """Whether segment types matter (the double model's force objective): one band per type."""
+    return not (problem.length_cost or problem.params.is_single)
+
+
 def bands_for(kappa: np.ndarray, kappa_max: float, typed: bool) -> list[Band]:
     """The band of each curvature: its type's interval, or [0, kappa_max] when untyped."""
     if not typed:
@@ -108,8 +113,7 @@ class ChainProgram:
         self.n_seg = kap.size
         m = self.n_seg - 1
         P = problem.params
-        self.typed = not (self.length_objective or P.is_single)
-        """Whether segment types matter (the double model's force): one band per type."""
+        self.typed = types_matter(problem)
         self.bands = bands if bands is not None else bands_for(kap, self.kappa_max, self.typed)
         self.off = 2 if self.free_dir else 0
         self.n_theta = self.off + 3 * m
