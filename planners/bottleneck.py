@@ -38,17 +38,9 @@ from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem, path_cost_value
 from needle_ompl.space import read_state
 
-from .refine import (
-    MAX_ROUNDS_MORE,
-    MAX_SEGMENTS,
-    STALL_TOL,
-    ZERO_COST,
-    Refinement,
-    more_segments,
-    refine,
-    split_segments,
-)
+from .refine import STALL_TOL, ZERO_COST, Refinement, refine
 from .refine import warm as warm_refinement
+from .refine_segments import MAX_ROUNDS_MORE, round_start
 
 DEFAULT_EPSILON = 1e-4
 SLICE_ITERATIONS = 40 * 256
@@ -169,7 +161,6 @@ class BottleneckPlanner(ob.Planner):
         pdef.clearSolutionPaths()
         self._t0 = self.clock or time.perf_counter()  # like ompl.tools.Benchmark, time the search only
         self._polish_level = 0
-        self._polished = -1
         solved = False
         while not ptc.eval():
             sliced = self.on_slice is not None or self._polishing()
@@ -290,20 +281,17 @@ class BottleneckPlanner(ob.Planner):
         return ob.PlannerTerminationCondition(lambda: ptc.eval() or time.perf_counter() >= end)
 
     def _polish(self, ptc) -> bool:
-        """One polishing round: the best plan with more segments the more rounds since its
-        last gain (:func:`refine.more_segments`, its longest halved), refined; reported if it
-        gains more than STALL_TOL. After MAX_ROUNDS_MORE rounds without a gain, or once a round
-        would start from as many segments as the last, no more until a new best."""
-        prob = self.problem
+        """One polishing round: the best plan refined from :func:`refine_segments.round_start`
+        at the number of rounds since its last gain (more segments, then the segments moved);
+        reported if it gains more than STALL_TOL. No more rounds, once that has none to give,
+        until a new best."""
         best, cost = self._polish_source()
         self._polish_level += 1
-        start = best if best.tissue is not None else split_segments(
-            best, min(MAX_SEGMENTS, more_segments(best.n_segments, self._polish_level)))
-        if self._polish_level > 1 and start.n_segments == self._polished:
-            self._polish_level = MAX_ROUNDS_MORE + 1  # as many segments as the last round: nothing new
+        start = round_start(best, self._polish_level)
+        if start is None:
+            self._polish_level = MAX_ROUNDS_MORE + 1
             return False
-        self._polished = start.n_segments
-        r = refine(prob, start, stop=ptc.eval)
+        r = refine(self.problem, start, stop=ptc.eval)
         self.refinements.append(r)
         self.polishings += 1
         if not r.after < cost * (1.0 - STALL_TOL):

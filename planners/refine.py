@@ -17,6 +17,9 @@ solved again, kept if cheaper. Every candidate is checked by the planner's own t
 bounds, the body side and collision of every arc at 0.5 mm with the planner's margin) and its
 cost taken from the force model's own bottleneck routine (in heterogeneous tissue after
 cutting it at the tissue's changes); a candidate that fails or is not cheaper is dropped.
+:func:`refine_for` repeats it with more segments (:mod:`refine_segments`) until it stops
+gaining, then from the plan with its segments moved. It all runs on one BLAS thread
+(:mod:`blas`), so a plan refines the same on any machine.
 """
 
 from __future__ import annotations
@@ -34,10 +37,11 @@ from needle_ompl.geometry import arc_apply
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
 
+from .blas import one_thread
 from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band, types_matter
+from .refine_segments import MIN_SEGMENTS, REMESH_SHARE, remeshed, round_start, split_segments
 from .slsqp import minimize_slsqp
 
-MIN_SEGMENTS = 4
 ZERO_COST = 1e-9
 """A plan this cheap (a straight needle up to round-off, mN/mm) is left as it is."""
 STRAIGHT_KAPPA = 1e-9
@@ -52,13 +56,10 @@ types, then types next to those of each cheaper result); a solve that gains more
 GAIN = 0.01
 NEAR_EDGE = 0.02
 """A segment this close (/ kappa_max) to the edge of its type's band is tried in the next."""
-MORE_SEGMENTS = 1.5
-"""Each round without a gain multiplies the segment count by this (at least two more)."""
-MAX_ROUNDS_MORE = 3
-MAX_SEGMENTS = 24
-"""More segments stop here (a solve's cost grows as n^3)."""
 MAX_ROUNDS = 200
 """Rounds of :func:`refine_for` at most (a slowly converging plan gains a little each round)."""
+REMESHES = 3
+"""Remeshed restarts of :func:`refine_for` without a gain before it ends."""
 FTOL = 1e-8
 """SLSQP's tolerance on the scaled objective (cost / the input plan's cost)."""
 FEASIBLE = -1e-4
@@ -139,6 +140,7 @@ def plan_fault(problem: NeedleProblem, path: NeedlePath, tolerance: float = 1e-6
     return None if problem.in_bounds(p_end) else "the tip is outside the bounds"
 
 
+@one_thread
 def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = None,
            max_solves: int = MAX_SOLVES, max_iterations: int = MAX_ITERATIONS,
            stop: Callable[[], bool] | None = None) -> Refinement:
@@ -211,6 +213,7 @@ def refine(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = 
     return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
 
 
+@one_thread
 def warm(problem: NeedleProblem) -> None:
     """Load refinement's compiled kernels and SLSQP once (one iteration on a short two-arc plan
     ending at the target), so a planner's first refinement does not pay for it in its budget."""
@@ -225,33 +228,53 @@ def warm(problem: NeedleProblem) -> None:
 
 
 def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = None,
-               max_rounds: int = MAX_ROUNDS) -> Refinement:
+               max_rounds: int = MAX_ROUNDS, remeshes: int = REMESHES) -> Refinement:
     """Rounds of :func:`refine`, each from the last result, for up to ``time_limit`` seconds
     (None: until converged, the result depending on the input alone): a round that gains less
-    than :data:`STALL_TOL` is followed by one with more segments (:func:`more_segments`, the
-    longest halved, up to :data:`MAX_SEGMENTS`), and :data:`MAX_ROUNDS_MORE` such rounds in a
-    row without a gain end it, as does one that would start from as many segments as the last
-    (nothing new to try); so do ``max_rounds`` rounds in all."""
+    than :data:`STALL_TOL` is followed by one from :func:`refine_segments.round_start` (more
+    segments), and the end of those ends a pass, as do ``max_rounds`` rounds. Then, up to
+    ``remeshes`` times in a row, a pass from the converged plan remeshed
+    (:func:`refine_segments.remeshed`, r ceil(n / REMESH_SHARE) merges the r-th time); a
+    cheaper result replaces the plan and the count begins again."""
     t0 = time.perf_counter()
+
+    def left() -> float | None:
+        return None if time_limit is None else time_limit - (time.perf_counter() - t0)
+
+    best, cost, evaluations = _rounds(problem, path, left, max_rounds)
+    tries = 0
+    while tries < remeshes and best.tissue is None and (time_limit is None or left() > 0.0):
+        tries += 1
+        start = remeshed(best, tries * math.ceil(best.n_segments / REMESH_SHARE))
+        plan, c, e = _rounds(problem, start, left, max_rounds)
+        evaluations += e
+        if c < cost * (1.0 - STALL_TOL) and plan_valid(problem, plan):
+            best, cost, tries = plan, c, 0
     before = plan_cost(problem, path)
-    current, evaluations, more, previous = path, 0, 0, -1
+    after = cost if best is not path else before
+    return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
+
+
+def _rounds(problem: NeedleProblem, path: NeedlePath, left: Callable[[], float | None],
+            max_rounds: int) -> tuple[NeedlePath, float, int]:
+    """One pass of :func:`refine_for`'s rounds from ``path`` while ``left()`` seconds remain
+    (None: no limit): the best valid plan (``path`` if none), its cost (inf if none is valid),
+    the program evaluations."""
+    current, evaluations, level = path, 0, 0
+    cost = plan_cost(problem, path) if plan_valid(problem, path) else math.inf
     for _ in range(max_rounds):
-        left = math.inf if time_limit is None else time_limit - (time.perf_counter() - t0)
-        if more > MAX_ROUNDS_MORE or left <= 0.0:
+        start, remaining = round_start(current, level), left()
+        if start is None or (remaining is not None and remaining <= 0.0):
             break
-        start = current if more == 0 or current.tissue is not None else split_segments(
-            current, min(MAX_SEGMENTS, more_segments(current.n_segments, more)))
-        if more > 0 and start.n_segments == previous:
-            break  # no more segments to add (the cap, or a heterogeneous tissue's own cuts)
-        previous = start.n_segments
-        r = refine(problem, start, None if time_limit is None else left)
+        r = refine(problem, start, remaining)
         evaluations += r.evaluations
-        gained = r.improved and r.after < r.before * (1.0 - STALL_TOL)
-        if r.improved or not plan_valid(problem, current):
-            current = r.path
-        more = 0 if gained else more + 1
-    after = plan_cost(problem, current) if current is not path else before
-    return Refinement(current, before, after, time.perf_counter() - t0, evaluations)
+        gained = r.after < cost * (1.0 - STALL_TOL)
+        if r.after < cost and plan_valid(problem, r.path):
+            current, cost = r.path, r.after
+        else:
+            gained = False
+        level = 0 if gained else level + 1
+    return current, cost, evaluations
 
 
 def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int) -> np.ndarray | None:
@@ -330,24 +353,6 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
     rows = (F0.size if epigraph else 0) + g0.size
     note(minimize_slsqp(fill, fill_gradients, x0, lower, upper, rows, max_iterations, FTOL, callback))
     return None if best["x"] is None else np.asarray(best["x"])[:n] * scale
-
-
-def more_segments(n: int, level: int) -> int:
-    """The segment count after ``level`` rounds without a gain: n MORE_SEGMENTS^level, at
-    least n + 2 level."""
-    return max(n + 2 * level, math.ceil(n * MORE_SEGMENTS**level))
-
-
-def split_segments(path: NeedlePath, count: int) -> NeedlePath:
-    """The same curve with its longest segments halved until it has ``count`` segments."""
-    kap, phi, ell = list(path.curvature), list(path.bend_angle), list(path.length)
-    while len(ell) < count:
-        i = int(np.argmax(ell))
-        kap.insert(i, kap[i])
-        phi.insert(i, phi[i])
-        ell[i] /= 2.0
-        ell.insert(i, ell[i])
-    return NeedlePath(np.array(kap), np.array(phi), np.array(ell), path.start_position, path.start_rotation)
 
 
 def _finished(problem: NeedleProblem, path: NeedlePath) -> NeedlePath:

@@ -130,12 +130,13 @@ def reconnected(problem: NeedleProblem, tip: tuple[np.ndarray, np.ndarray],
 
 
 def test_no_perturbation_of_a_refined_plan_lowers_its_cost(sphere_plans):
-    """Each plan refined until converged (the planner's budget may end its polishing midway):
-    every parameter of every arc but the connecting one, moved by a range of steps each way
-    (the last arc re-solved so the plan stays connected): no valid neighbour is 0.5 % cheaper."""
+    """Each plan refined until its rounds converge (the planner's budget may end its polishing
+    midway; no remeshed passes, which only lower a converged plan further): every parameter of
+    every arc but the connecting one, moved by a range of steps each way (the last arc
+    re-solved so the plan stays connected): no valid neighbour is 0.5 % cheaper."""
     steps = {0: (1e-4, 1e-3, 4e-3), 1: (1e-3, 1e-2, 5e-2), 2: (0.01, 0.1, 1.0)}
     for _, problem, result in sphere_plans:
-        refined = refine_for(problem, result.path)
+        refined = refine_for(problem, result.path, remeshes=0)
         path = refined.path
         cost = plan_cost(problem, path)
         assert cost == pytest.approx(refined.after, rel=1e-12) and cost <= result.trace[-1].objective_cost
@@ -166,22 +167,16 @@ def free_scene(target, direction, model="shear-double") -> Scene:
                  bounds_high=np.array([60.0, 60.0, 140.0]))
 
 
-@pytest.mark.parametrize("model", [
-    "shear-double",
-    pytest.param("force-single", marks=pytest.mark.xfail(
-        reason="known failure: with multi-threaded BLAS (OMP_NUM_THREADS unset on 2 cores) the "
-               "round-off of SLSQP's steps differs and one of the four starts converges 0.68 % above "
-               "the others (0.9486 vs 0.9422 mN/mm), a local minimum refinement does not escape; "
-               "with OMP_NUM_THREADS=1 all four agree", strict=False)),
-])
+@pytest.mark.parametrize("model", ["shear-double", "force-single"])
 def test_obstacle_free_refinements_from_different_plans_agree(model):
     """A target pose off the straight line, no obstacles: plans found with different seeds
     (different shapes and costs) refine until converged to the same cost within 0.5 % (with
-    the double model, across its segment types' band edges)."""
+    the double model, across its segment types' band edges). Among the starts, seeds 6 and 9
+    of the single model stop 0.6-0.7 % above the others when no pass remeshes the plan."""
     scene = free_scene([20.0, 0.0, 100.0], [0.35, 0.0, 1.0], model)
     problem = NeedleProblem(scene, "force")
     costs, starts = [], []
-    for seed in range(4):
+    for seed in range(4, 10):
         r = planned(scene, seed=seed, refine_plans=False, iterations=3000)  # the same starts on any machine
         assert r.solved
         starts.append(plan_cost(problem, r.path))
@@ -264,7 +259,7 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     converged = []
     for k in range(2):  # until converged: the same plan from the same plan, on any machine
         out = tmp_path / f"converged{k}.json"
-        r = cli("refine", raw, "--converge", "--out", out)
+        r = cli("refine", raw, "--converge", "--remeshes", 1, "--out", out)
         assert r.returncode == 0, r.stderr
         converged.append(json.loads(out.read_text()))
     assert converged[0]["segments"] == converged[1]["segments"]
@@ -285,7 +280,7 @@ def test_refine_command_rejects_bad_input(tmp_path):
     noscene.write_text(json.dumps({**json.loads(raw.read_text()), "scene": missing}))
     cases = [((tmp_path / "missing.json",), "not found"), ((scene_file,), "format"),
              ((unsolved,), "segments"), ((noscene,), "scene.source"), ((raw, "--time", "-1"), "--time"),
-             ((raw, "--time", "nan"), "--time")]
+             ((raw, "--time", "nan"), "--time"), ((raw, "--remeshes", "-1"), "--remeshes")]
     for args, word in cases:
         out = tmp_path / "out.json"
         r = cli("refine", *args, "--out", out)

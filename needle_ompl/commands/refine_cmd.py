@@ -16,6 +16,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="longest refinement (default 1 s; it stops earlier once rounds stop gaining)")
     budget.add_argument("--converge", action="store_true",
                         help="refine until rounds stop gaining, however long (a result of the plan alone)")
+    parser.add_argument("--remeshes", type=int, default=None, metavar="N",
+                        help="passes from the converged plan with its segments moved, in a row without "
+                             "a gain, before it ends (default 3; 0: none, faster, may stop in a local "
+                             "minimum of where the segments fall)")
     parser.add_argument("--cost", choices=("force", "length"), default=None,
                         help="objective (default: the plan's; a risk plan refines for force)")
     parser.add_argument("--out", metavar="OUT.json", help="write the refined plan here (default: print only)")
@@ -23,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..path import from_dict, read_solved_plan, write_json_atomic
-    from ..planners.refine import plan_fault, refine_for, warm
+    from ..planners.refine import REMESHES, plan_fault, refine_for, warm
     from ..planning import path_fields
     from ..problem import NeedleProblem
     from ..validate import created_folder, output_folder
@@ -31,6 +35,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.time) and args.time > 0):
         raise InputError("--time", "", f"must be a positive number of seconds, got {args.time}")
+    remeshes = REMESHES if args.remeshes is None else args.remeshes
+    if remeshes < 0:
+        raise InputError("--remeshes", "", f"must be 0 or more, got {remeshes}")
     plan = read_solved_plan(args.plan)
     objective = args.cost or {"risk": "force"}.get(plan.get("objective"), plan.get("objective"))
     if objective not in ("force", "length"):
@@ -45,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         path = problem.tissue.split(path)
     problem.warm()  # the compiled checks and refinement's kernels loaded (or compiled, on a
     warm(problem)  # cold cache) before --time starts
-    result = refine_for(problem, path, None if args.converge else args.time)
+    result = refine_for(problem, path, None if args.converge else args.time, remeshes=remeshes)
     fault = plan_fault(problem, result.path)
     if fault is not None:
         raise InputError(args.plan, "segments", f"no valid plan near this one: {fault}")
