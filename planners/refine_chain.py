@@ -9,8 +9,10 @@ on the insertion region and ends exactly at the target pose for every value of t
 Constraints, all written g(theta) >= 0 and evaluated on samples <= 0.5 mm apart:
 
 - clearance: (distance to the obstacles) - (tube radius + planner margin + CLEARANCE_EXTRA)
-  at every sample of the input plan within NEAR_CLEARANCE of that (one smooth row each; a
-  plan that moves farther is caught by the final check and solved again);
+  at every sample of the input plan within NEAR_CLEARANCE of that; among spheres one row per
+  segment and sphere that comes that near, the least over the segment's samples near it (a
+  sphere's distance along one arc: smooth up to the sample spacing), in other worlds one row
+  per sample; a plan that moves farther is caught by the final check and solved again;
 - bounds: min over each chunk (<= CHUNK mm of the plan) of the distance to the box;
 - on a patch or the skin, the body side at every sample (min per chunk);
 - the last arc: its aim point lies behind the tip (zb > 0), its curvature within its band;
@@ -141,17 +143,6 @@ class ChainProgram:
         self.required = problem.radius + SAFETY_MARGIN + CLEARANCE_EXTRA
         self.region = problem.region
         self.point_region = not getattr(self.region, "is_patch", False)
-        spheres = problem.world.sphere_arrays()
-        self.spheres = None
-        if spheres is not None:
-            pts = path.sample(1.0).points
-            c, r = spheres
-            if r.size:
-                d = np.linalg.norm(pts[:, None, :] - c[None, :, :], axis=2) - r
-                near = d.min(axis=0) <= NEAR
-                self.spheres = (np.ascontiguousarray(c[near]), np.ascontiguousarray(r[near]))
-            else:
-                self.spheres = (np.zeros((0, 3)), np.zeros(0))
         r = self.region
         self.skin = r if getattr(r, "body", None) is not None else None
         no_cone = (np.zeros(3), -3.0)
@@ -163,12 +154,27 @@ class ChainProgram:
         X0 = self.theta0[None, :]
         pts0 = chain_samples(X0, self.last_arcs(X0)[0], self.free_dir, self.target, self.R0, self.counts,
                              np.full(1, -1), *_no_reference(self.n_seg)[:3])[0][0]
-        clear0 = problem.world.clearance(pts0) - self.required
+        spheres = problem.world.sphere_arrays()
+        self.spheres: tuple[np.ndarray, np.ndarray] | None = None
+        """The spheres within NEAR of the input plan (None: a world of other obstacles)."""
+        if spheres is not None:
+            c, r = spheres
+            if r.size:
+                keep = (np.linalg.norm(pts0[::5, None, :] - c[None, :, :], axis=2) - r).min(axis=0) <= NEAR
+                c, r = c[keep], r[keep]
+            self.spheres = (np.ascontiguousarray(c), np.ascontiguousarray(r))
+            d = np.linalg.norm(pts0[:, None, :] - c[None, :, :], axis=2) - r - self.required
+            clear0 = d.min(axis=1) if r.size else np.full(pts0.shape[0], np.inf)
+        else:
+            clear0 = problem.world.clearance(pts0) - self.required
         self.near = np.flatnonzero(clear0 < NEAR_CLEARANCE).astype(np.int64)
         """The samples whose clearance is a constraint: those within NEAR_CLEARANCE of it."""
         ends = np.cumsum(self.counts + 1)
         self.near_seg = np.searchsorted(ends, self.near, side="right").astype(np.int64)
         """The segment each of those samples lies on."""
+        self.pairs = (sphere_pairs(d[self.near], self.near, self.near_seg) if spheres is not None
+                      else (_NONE,) * 4)
+        """(lo, hi, sphere, segment) of each clearance row among spheres (:func:`sphere_pairs`)."""
         tis = path.tissue
         if tis is None:
             n = self.n_seg
@@ -236,13 +242,14 @@ class ChainProgram:
         P = self.problem.params
         spheres = self.spheres is not None
         centers, radii = self.spheres if spheres else (np.zeros((0, 3)), np.zeros(0))
-        sel, sel_seg = (self.near, self.near_seg) if spheres else (_NONE, _NONE)  # else: the world's, below
+        lo, hi, sphere, pair_seg = self.pairs  # empty in other worlds: the world's clearance, below
         F, g, pts, seg_p, seg_R, base_p, base_R, margins, clear = program_rows(
-            X, last, zb, self.free_dir, self.target, self.R0, self.counts, self.chunks, sel, centers, radii,
+            X, last, zb, self.free_dir, self.target, self.R0, self.counts, self.chunks, lo, hi, sphere,
+            centers, radii,
             self.required, s.bounds_low, s.bounds_high, CAP, self.bands[-1].low, self.bands[-1].high,
             self.kappa_max, self.max_length, *self.entry_cone, *self.target_cone, self.length_objective,
             self.rot_type, self.norot_type, P.is_single, P.F_p_rot, P.F_p_norot, *self.tissue, self.c0,
-            np.full(X.shape[0], -1) if first is None else first, self.chunk_seg, sel_seg,
+            np.full(X.shape[0], -1) if first is None else first, self.chunk_seg, pair_seg,
             *(reference if reference is not None else _no_reference(self.n_seg)))
         groups = [g]
         B = pts.shape[0]
@@ -287,7 +294,25 @@ class ChainProgram:
 
 
 _NONE = np.zeros(0, np.int64)
-"""No samples: the sphere kernel's selection in a world of other obstacles."""
+"""No pairs: the sphere kernel's rows in a world of other obstacles."""
+
+
+def sphere_pairs(d: np.ndarray, near: np.ndarray, near_seg: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The clearance rows among spheres, from the clearances d (q, K) of the ``near`` samples
+    from each sphere: for each segment j and sphere k that a sample of those on j comes within
+    NEAR_CLEARANCE of, the samples lo .. hi-1 spanning those (the kernel takes the least
+    distance over them), k and j."""
+    if near.size == 0 or d.shape[1] == 0:
+        return (_NONE,) * 4
+    rows: list[tuple[int, int, int, int]] = []
+    for j in np.unique(near_seg):
+        on = near_seg == j
+        for k in np.flatnonzero((d[on] < NEAR_CLEARANCE).any(axis=0)):
+            idx = near[on][d[on][:, k] < NEAR_CLEARANCE]
+            rows.append((int(idx.min()), int(idx.max()) + 1, int(k), int(j)))
+    lo, hi, sphere, seg = (np.array(c, np.int64) for c in zip(*rows, strict=True))
+    return lo, hi, sphere, seg
 
 
 def _no_reference(n_seg: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -231,20 +231,20 @@ def chunk_margins(pts, starts, low, high, cap, first, chunk_seg, ref):
 
 
 @numba.njit(cache=True)
-def sample_clearance(pts, sel, centers, radii, required, cap, first, sel_seg, ref):
-    """min_k |x - c_k| - r_k - required at the samples ``sel`` of every row, capped: (B, K).
-    A row with first[b] = j >= 0 copies the reference values ``ref`` of the samples on
-    segments before j (``sel_seg``)."""
+def pair_clearance(pts, lo, hi, sphere, centers, radii, required, cap, first, pair_seg, ref):
+    """Per pair q (the samples lo[q] .. hi[q]-1 of one segment and the sphere ``sphere[q]``):
+    min over those samples of |x - c| - r - required, capped: (B, Q). A row with first[b] = j
+    >= 0 copies the reference values ``ref`` of the pairs on segments before j (``pair_seg``)."""
     B = pts.shape[0]
-    out = np.empty((B, sel.size))
+    out = np.empty((B, lo.size))
     for b in range(B):
-        for q in range(sel.size):
-            if sel_seg[q] < first[b]:
+        for q in range(lo.size):
+            if pair_seg[q] < first[b]:
                 out[b, q] = ref[q]
                 continue
-            i = sel[q]
+            k = sphere[q]
             best = cap
-            for k in range(radii.size):
+            for i in range(lo[q], hi[q]):
                 dx = pts[b, i, 0] - centers[k, 0]
                 dy = pts[b, i, 1] - centers[k, 1]
                 dz = pts[b, i, 2] - centers[k, 2]
@@ -285,17 +285,19 @@ def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_r
 
 
 @numba.njit(cache=True)
-def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers, radii, required, low, high,
+def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphere, centers, radii, required,
+                 low, high,
                  cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos, target_axis,
                  target_cos, length_objective, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot,
-                 mu_norot, f_c, c0, first, chunk_seg, sel_seg, ref_pts, ref_p, ref_R, ref_margins, ref_clear):
+                 mu_norot, f_c, c0, first, chunk_seg, pair_seg, ref_pts, ref_p, ref_R, ref_margins,
+                 ref_clear):
     """Objective part F (B, nF) and constraints g >= 0 (B, nG) of every row of variables X
     with its last arc ``last`` (and zb) given, plus the samples, the segments' tip-end frames,
     the base frames, the chunk margins and the sphere clearances (``first`` and the
     references: :func:`chain_samples`).
 
-    g = [chunk margins (bounds), clearance from the spheres at the samples ``sel``, zb, the last
-    arc's curvature above band_lo and below band_hi (/ kappa_max), (max_length - L) / max_length,
+    g = [chunk margins (bounds), clearance of each (segment, sphere) pair (:func:`pair_clearance`),
+    zb, the last arc's curvature above band_lo and below band_hi (/ kappa_max), (max_length - L) / max_length,
     the entry cone z_0 . entry_dir - entry_cos (if entry_cos > -2), the target cone (if
     target_cos > -2)];
     F = the bottleneck terms / c0, or the insertion length L / c0 (``length_objective``).
@@ -304,7 +306,7 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers
     pts, seg_p, seg_R, base_p, base_R = chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts,
                                                       ref_p, ref_R)
     margins = chunk_margins(pts, starts, low, high, cap, first, chunk_seg, ref_margins)
-    clear = sample_clearance(pts, sel, centers, radii, required, cap, first, sel_seg, ref_clear)
+    clear = pair_clearance(pts, lo, hi, sphere, centers, radii, required, cap, first, pair_seg, ref_clear)
     B = X.shape[0]
     off = 2 if free_dir else 0
     m = (X.shape[1] - off) // 3
@@ -316,7 +318,7 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, sel, centers
             ell[b, j] = X[b, off + 3 * j + 2]
         kap[b, m] = last[b, 0]
         ell[b, m] = last[b, 2]
-    C = margins.shape[1] + sel.size
+    C = margins.shape[1] + lo.size
     extra = 4 + (1 if entry_cos > -2.0 else 0) + (1 if target_cos > -2.0 else 0)
     g = np.empty((B, C + extra))
     total = np.empty(B)

@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/bench_convergence.py [--scenes 20] [--seeds 3] [--long 60]
                                                   [--speed-budget 10] [--workers 2] [--out FILE]
+                                                  [--refine-only]
 
 On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene and seed:
 
@@ -24,7 +25,8 @@ iterations (the fastest of three runs each; median over scenes); also each plann
 scene in this benchmark, every seed). Single-tree runs go two at a time (--workers) in a
 spawn pool whose workers plan once first (numba's cache); the speed runs go one at a time.
 Prints the ratios (medians and worst) and writes every record as JSON (--out, default
-docs/convergence_bench.json).
+docs/convergence_bench.json). ``--refine-only``: only the time per refinement and the first
+solutions, printed (a minute; run it from two checkouts in turn to compare them).
 """
 
 from __future__ import annotations
@@ -125,6 +127,13 @@ def _summary(values: list[float]) -> str:
     return f"median {statistics.median(finite):.4f}, worst {max(finite):.4f} ({len(finite)}/{len(values)})"
 
 
+def _print_call_times(refine_times: list[float], firsts: list[float]) -> None:
+    print(f"  refinement per call: median {statistics.median(refine_times) * 1e3:.1f} ms "
+          f"({len(refine_times)} calls, max {max(refine_times) * 1e3:.1f} ms)")
+    print(f"  first solution, fresh process: median {statistics.median(firsts) * 1e3:.2f} ms, "
+          f"max {max(firsts) * 1e3:.2f} ms")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=20)
@@ -133,8 +142,12 @@ def main() -> int:
     ap.add_argument("--speed-budget", type=float, default=10.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "docs" / "convergence_bench.json"))
+    ap.add_argument("--refine-only", action="store_true")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if args.refine_only:
+        _print_call_times(_refine_times(args.scenes), _fresh_first_solutions(5))
+        return 0
     pairs = [(i, s) for i in range(args.scenes) for s in range(args.seeds)]
     single = [(k, i, s, args.long, 1) for i, s in pairs for k in ("baseline", "refined", "length-baseline")]
     single += [("length-refined", i, s, 1.0, 1) for i, s in pairs]
@@ -184,10 +197,7 @@ def main() -> int:
     for name, vals in (("baseline", speedups), ("refined", speedups_own)):
         print(f"  speed-up --threads 2 vs 1, time to {LEVEL} x the {name} {args.long:g}-s cost: "
               f"{_summary(vals)}")
-    print(f"  refinement per call: median {statistics.median(refine_times) * 1e3:.1f} ms "
-          f"({len(refine_times)} calls, max {max(refine_times) * 1e3:.1f} ms)")
-    print(f"  first solution, fresh process: median {statistics.median(firsts) * 1e3:.2f} ms, "
-          f"max {max(firsts) * 1e3:.2f} ms")
+    _print_call_times(refine_times, firsts)
     Path(args.out).write_text(json.dumps({"args": vars(args), "records": records,
                                           "refine_times": refine_times, "fresh_first_solutions": firsts},
                                          indent=1))
