@@ -287,19 +287,18 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
         return None
     scale = program.scale
     epigraph = not program.length_objective
-    values: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+    values: dict[bytes, tuple[np.ndarray, np.ndarray, tuple]] = {}
 
-    def value(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def value(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
         key = x[:n].tobytes()
         if key not in values:
             if len(values) > 16:
                 values.clear()
-            F, g = program.evaluate(x[None, :n] * scale)
-            values[key] = (F[0], g[0])
+            values[key] = program.evaluate_at(x[:n] * scale)
         return values[key]
 
     def fill(x: np.ndarray, c: np.ndarray) -> float:  # f(x); c(x) = [t - F, g] or g
-        F, g = value(x)
+        F, g, _ = value(x)
         if epigraph:
             c[: F.size] = x[-1] - F
             c[F.size:] = g
@@ -322,7 +321,7 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
             C[:, :] = dg
 
     x0 = program.theta0 / scale
-    F0, g0 = value(x0)
+    F0, g0, _ = value(x0)
     if not (np.isfinite(F0).all() and np.isfinite(g0).all()):
         return None  # a start whose terms cannot be evaluated: nothing to descend from
     if epigraph:
@@ -333,7 +332,7 @@ def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int)
     best: dict[str, object] = {"value": np.inf, "x": None, "since": None}
 
     def note(x: np.ndarray) -> None:  # the cheapest feasible iterate by its true cost (max F, not t)
-        F, g = value(x)
+        F, g, _ = value(x)
         cost = (F.max() if F.size else 0.0) if epigraph else F[0]
         if not (g.size == 0 or g.min() >= FEASIBLE):
             return

@@ -235,6 +235,12 @@ class ChainProgram:
         :meth:`_evaluate`)."""
         return self._evaluate(X, first, reference)[:2]
 
+    def evaluate_at(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+        """F (nF,) and g (nG,) of one variable vector, with its samples and frames for
+        :meth:`jacobians` to reuse."""
+        F, g, reference = self._evaluate(theta[None, :])
+        return F[0], g[0], reference
+
     def _evaluate(self, X: np.ndarray, first: np.ndarray | None = None, reference: tuple | None = None):
         self.evaluations += X.shape[0]
         last, zb = self.last_arcs(X)
@@ -283,10 +289,10 @@ class ChainProgram:
         cols += [np.linalg.norm(base_p - c, axis=1) - rad for c, rad in r.excluded]
         return np.column_stack(cols)
 
-    def jacobians(self, theta: np.ndarray, F: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(dF/dx, dg/dx) at theta, where the values are F and g, in the scaled variables
-        x = theta / scale (forward differences, one batch)."""
-        _, _, reference = self._evaluate(theta[None, :])
+    def jacobians(self, theta: np.ndarray, F: np.ndarray, g: np.ndarray, reference: tuple
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """(dF/dx, dg/dx) at theta, where :meth:`evaluate_at` gave F, g and ``reference``, in
+        the scaled variables x = theta / scale (forward differences, one batch)."""
         X = np.repeat(theta[None, :], self.n_theta, axis=0)
         X += np.diag(FD_STEP * self.scale)
         Fs, gs = self.evaluate(X, self.first, reference)
