@@ -139,7 +139,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         nonlocal t0
         child_inner, child = tree(tree_seed(seed, k), None)
         t0 = link.start()  # tree 0's start of the budget
-        child.on_slice, child.clock, child.polish = link.barrier, t0, False
+        child.on_slice, child.clock = link.barrier, t0
         child.solve(budget(child_inner, lambda: link.stop))
         link.done(*child.unreported(), _tree_stats(child_inner, child))
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/bench_convergence.py [--scenes 20] [--seeds 3] [--long 60]
                                                   [--speed-budget 10] [--workers 2] [--out FILE]
-                                                  [--refine-only]
+                                                  [--refine-only | --speed-only]
 
 On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene and seed:
 
@@ -27,6 +27,8 @@ spawn pool whose workers plan once first (numba's cache); the speed runs go one 
 Prints the ratios (medians and worst) and writes every record as JSON (--out, default
 docs/convergence_bench.json). ``--refine-only``: only the time per refinement and the first
 solutions, printed (a minute; run it from two checkouts in turn to compare them).
+``--speed-only``: only the speed runs, their levels taken from the baseline and refined
+records of an earlier full run (the --out file, read, not written; some 15 minutes).
 """
 
 from __future__ import annotations
@@ -127,6 +129,41 @@ def _summary(values: list[float]) -> str:
     return f"median {statistics.median(finite):.4f}, worst {max(finite):.4f} ({len(finite)}/{len(values)})"
 
 
+def _speed_ups(pairs, by: dict, best_base: dict, own_long: dict) -> tuple[list[float], list[float]]:
+    """Per scene and seed, (time with --threads 1) / (time with --threads 2) to LEVEL x the
+    baseline's and the refined planner's --long-s cost, where both reach it."""
+    speedups, speedups_own = [], []
+    for i, s in pairs:
+        if not math.isfinite(best_base[i, s]):
+            continue
+        t1, t2 = (by[f"speed-{t}", i, s]["trace"] for t in (1, 2))
+        for level, out in ((LEVEL * best_base[i, s], speedups), (LEVEL * own_long[i, s], speedups_own)):
+            a, b = _time_to(t1, level), _time_to(t2, level)
+            if math.isfinite(a) and math.isfinite(b) and b > 0:
+                out.append(a / b)
+    return speedups, speedups_own
+
+
+def _print_speed_ups(speedups: list[float], speedups_own: list[float], long: float) -> None:
+    for name, vals in (("baseline", speedups), ("refined", speedups_own)):
+        print(f"  speed-up --threads 2 vs 1, time to {LEVEL} x the {name} {long:g}-s cost: {_summary(vals)}")
+
+
+def _speed_only(args: argparse.Namespace) -> None:
+    """The speed runs alone, at the levels of an earlier full run's records (args.out)."""
+    records = json.loads(Path(args.out).read_text())["records"]
+    by = {(r["kind"], r["scene"], r["seed"]): r for r in records}
+    pairs = [(i, s) for i in range(args.scenes) for s in range(args.seeds)]
+    best_base = {(i, s): _cost_at(by["baseline", i, s]["trace"], args.long) for i, s in pairs}
+    own_long = {(i, s): _cost_at(by["refined", i, s]["trace"], args.long) for i, s in pairs}
+    _init()
+    for i, s in pairs:
+        if math.isfinite(best_base[i, s]):
+            for t in (1, 2):
+                by[f"speed-{t}", i, s] = _run((f"speed-{t}", i, s, args.speed_budget, t))
+    _print_speed_ups(*_speed_ups(pairs, by, best_base, own_long), args.long)
+
+
 def _print_call_times(refine_times: list[float], firsts: list[float]) -> None:
     print(f"  refinement per call: median {statistics.median(refine_times) * 1e3:.1f} ms "
           f"({len(refine_times)} calls, max {max(refine_times) * 1e3:.1f} ms)")
@@ -142,11 +179,16 @@ def main() -> int:
     ap.add_argument("--speed-budget", type=float, default=10.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "docs" / "convergence_bench.json"))
-    ap.add_argument("--refine-only", action="store_true")
+    only = ap.add_mutually_exclusive_group()
+    only.add_argument("--refine-only", action="store_true")
+    only.add_argument("--speed-only", action="store_true")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.refine_only:
         _print_call_times(_refine_times(args.scenes), _fresh_first_solutions(5))
+        return 0
+    if args.speed_only:
+        _speed_only(args)
         return 0
     pairs = [(i, s) for i in range(args.scenes) for s in range(args.seeds)]
     single = [(k, i, s, args.long, 1) for i, s in pairs for k in ("baseline", "refined", "length-baseline")]
@@ -174,7 +216,6 @@ def main() -> int:
             per_scene[f"{kind} {t:g} s / best known"] = [
                 _cost_at(by[kind, i, s]["trace"], t) / known[i] for i, s in pairs
                 if math.isfinite(known[i]) and known[i] > 0]
-    speedups, speedups_own = [], []
     for i, s in pairs:
         base = best_base[i, s]
         if not math.isfinite(base):
@@ -185,18 +226,12 @@ def main() -> int:
         if math.isfinite(best_length[i, s]):
             per_scene["length refined 1 s"].append(
                 _cost_at(by["length-refined", i, s]["trace"], 1.0) / best_length[i, s])
-        t1, t2 = (by[f"speed-{t}", i, s]["trace"] for t in (1, 2))
-        for level, out in ((LEVEL * base, speedups), (LEVEL * own_long[i, s], speedups_own)):
-            a, b = _time_to(t1, level), _time_to(t2, level)
-            if math.isfinite(a) and math.isfinite(b) and b > 0:
-                out.append(a / b)
+    speedups, speedups_own = _speed_ups(pairs, by, best_base, own_long)
     print(f"{args.scenes} scenes x {args.seeds} seeds, force objective unless said; cost / the baseline's "
           f"best at {args.long:g} s ({time.perf_counter() - t0:.0f} s):")
     for name, vals in per_scene.items():
         print(f"  {name:30s} {_summary(vals)}")
-    for name, vals in (("baseline", speedups), ("refined", speedups_own)):
-        print(f"  speed-up --threads 2 vs 1, time to {LEVEL} x the {name} {args.long:g}-s cost: "
-              f"{_summary(vals)}")
+    _print_speed_ups(speedups, speedups_own, args.long)
     _print_call_times(refine_times, firsts)
     Path(args.out).write_text(json.dumps({"args": vars(args), "records": records,
                                           "refine_times": refine_times, "fresh_first_solutions": firsts},

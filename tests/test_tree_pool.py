@@ -38,7 +38,7 @@ def test_every_tree_prunes_by_the_cheapest_plan_of_any():
     """Three trees meet at every slice: at the last meeting each was told the same cheapest
     cost, that of a plan one of them found, and each prunes at it (times the refined search's
     relaxation), also the trees whose own plans cost more."""
-    scene = random_spheres_scene(1005)
+    scene = random_spheres_scene(1007)
     r = planning.plan(scene, "force", seed=3, threads=3, iterations=4 * SLICE_ITERATIONS)
     trees = r.stats["trees"]
     assert len(trees) == 3 and r.solved
