@@ -282,7 +282,7 @@ class BottleneckPlanner(ob.Planner):
 
     def _polish(self, ptc) -> bool:
         """One polishing round: the best plan refined from :func:`refine_segments.round_start`
-        at the number of rounds since its last gain (more segments, then the segments moved);
+        at the number of rounds since its last gain (more segments, then a fresh start);
         reported if it gains more than STALL_TOL. No more rounds, once that has none to give,
         until a new best."""
         best, cost = self._polish_source()
