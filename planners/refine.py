@@ -248,7 +248,7 @@ def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float | Non
         start = remeshed(best, tries * math.ceil(best.n_segments / REMESH_SHARE))
         plan, c, e = _rounds(problem, start, left, max_rounds)
         evaluations += e
-        if c < cost * (1.0 - STALL_TOL) and plan_valid(problem, plan):
+        if c < cost * (1.0 - STALL_TOL):  # a finite cost from _rounds is a valid plan's
             best, cost, tries = plan, c, 0
     before = plan_cost(problem, path)
     after = cost if best is not path else before
@@ -268,11 +268,10 @@ def _rounds(problem: NeedleProblem, path: NeedlePath, left: Callable[[], float |
             break
         r = refine(problem, start, remaining)
         evaluations += r.evaluations
-        gained = r.after < cost * (1.0 - STALL_TOL)
-        if r.after < cost and plan_valid(problem, r.path):
+        gained = False
+        if r.after < cost and plan_valid(problem, r.path):  # the unimproved start may be invalid
+            gained = r.after < cost * (1.0 - STALL_TOL)
             current, cost = r.path, r.after
-        else:
-            gained = False
         level = 0 if gained else level + 1
     return current, cost, evaluations
 

@@ -286,11 +286,10 @@ def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_r
 
 @numba.njit(cache=True)
 def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphere, centers, radii, required,
-                 low, high,
-                 cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos, target_axis,
-                 target_cos, length_objective, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot,
-                 mu_norot, f_c, c0, first, chunk_seg, pair_seg, ref_pts, ref_p, ref_R, ref_margins,
-                 ref_clear):
+                 low, high, cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos,
+                 target_axis, target_cos, length_objective, rot_type, norot_type, single, F_p_rot,
+                 F_p_norot, mu_rot, mu_norot, f_c, c0, first, chunk_seg, pair_seg, ref_pts, ref_p, ref_R,
+                 ref_margins, ref_clear):
     """Objective part F (B, nF) and constraints g >= 0 (B, nG) of every row of variables X
     with its last arc ``last`` (and zb) given, plus the samples, the segments' tip-end frames,
     the base frames, the chunk margins and the sphere clearances (``first`` and the
