@@ -7,9 +7,11 @@ reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart),
 patch's / cone's axis, null without one, ``angle`` between the needle and it, rad),
 ``objective``, ``refine`` (whether every solution was refined), ``planner``, ``seed``,
 ``time_budget``, ``epsilon``, ``trace`` (one entry per improved solution: ``time``,
-``max_force``, ``length``, ``c_max``, ``refinement``: the objective's cost ``before`` and
-``after`` refinement and its ``time``, null when not refined), ``needle``, ``force_model``,
-``scene``, ``stats`` (with several search trees each tree's under ``trees``) and ``closest``
+``max_force``, ``length``, ``c_max`` (null: none yet, or a polisher's round),
+``refinement``: the objective's cost ``before`` and ``after`` refinement and its ``time``,
+null when not refined; ``source``: ``search``, ``polish`` (a round between slices) or
+``polisher`` (:mod:`needle_ompl.polisher`)), ``needle``, ``force_model``,
+``scene``, ``stats`` (with several processes each one's under ``trees``) and ``closest``
 (the closest approach of the centreline to every obstacle, nearest first: ``obstacle``,
 ``distance`` mm, ``depth`` mm from the insertion point, ``point``; :mod:`needle_ompl.closest`);
 optionally ``tree`` (RG-RRT's search tree, tree 0's with several, as [[x0, y0, z0], [x1, y1,
@@ -88,8 +90,10 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
 
     With ``refine`` every solution is refined (:mod:`needle_ompl.planners.refine`) inside
-    the budget. ``threads`` > 1 runs that many RG-RRT trees in parallel processes sharing
-    c_max (:mod:`needle_ompl.tree_pool`; tree 0 has ``seed``, tree k a seed derived from it).
+    the budget. ``threads`` > 1 runs that many processes sharing c_max
+    (:mod:`needle_ompl.tree_pool`): RG-RRT trees (tree 0 has ``seed``, tree k a seed derived
+    from it), and with ``refine`` the last of them a polisher instead
+    (:mod:`needle_ompl.polisher`) while the trees search without polishing.
     ``iterations``: the budget is that many RG-RRT iterations per tree instead of seconds
     (rounded up to whole slices of :data:`SLICE_ITERATIONS` with more than one tree), so the
     same seed and thread count give the same plan.
@@ -101,6 +105,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
     """
     from .planners.bottleneck import SLICE_ITERATIONS, BottleneckPlanner
+    from .polisher import run_polisher
     from .tree_pool import TreePool, merged
 
     if threads < 1:
@@ -135,23 +140,39 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         return ob.PlannerTerminationCondition(
             lambda: stop["interrupted"] or also() or time.perf_counter() - t0 >= time_budget)
 
+    polisher = threads > 1 and refine
+
     def run_child(k: int, link) -> None:
         nonlocal t0
+        if polisher and k == threads - 1:
+            t0 = link.start()
+            run_polisher(problem, link, t0, None if iterations is not None else t0 + time_budget,
+                         lambda: stop["interrupted"])
+            return
         child_inner, child = tree(tree_seed(seed, k), None)
         t0 = link.start()  # tree 0's start of the budget
         child.on_slice, child.clock = link.barrier, t0
+        if polisher:
+            child.polish = False
+            if iterations is None:
+                child.on_plan = link.shared.slot.put
         child.solve(budget(child_inner, lambda: link.stop))
         link.done(*child.unreported(), _tree_stats(child_inner, child))
 
     previous = signal.signal(signal.SIGINT, handler) if _main_thread() else None
     t0 = math.nan
-    pool = TreePool.fork(threads - 1, run_child, iterations is not None) if threads > 1 else None  # setup
+    pool = (TreePool.fork(threads - 1, run_child, iterations is not None, polisher)
+            if threads > 1 else None)  # setup
     setup_time = time.perf_counter() - t_setup
     t0 = time.perf_counter()  # the budget starts once everything is set up
     driver.clock = t0
     if pool is not None:
         pool.start(t0)
         driver.on_slice = _barrier(pool, driver, on_solution)
+        if polisher:
+            driver.polish = False
+            if iterations is None:
+                driver.on_plan = pool.shared.slot.put
     try:
         driver.solve(budget(inner))
         if pool is not None:
@@ -195,7 +216,8 @@ def tree_seed(seed: int, k: int) -> int:
 
 def _tree_stats(inner, driver) -> dict[str, Any]:
     """One tree's statistics: its first solution, refinements and the inner planner's counts."""
-    out = {"first_solution_time": driver.first_solution_time, "first_solution": driver.first_solution,
+    out = {"role": "search", "first_solution_time": driver.first_solution_time,
+           "first_solution": driver.first_solution,
            "refinements": len(driver.refinements), "polishings": driver.polishings,
            "refine_time": sum(r.time for r in driver.refinements),
            "shared_updates": driver.shared_updates, "best_cost": driver.trace[-1].objective_cost
@@ -213,8 +235,8 @@ def _pooled(trees: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"first_solution_time": first["first_solution_time"],
                            "first_solution": first["first_solution"]}
     for key in ("refinements", "polishings", "refine_time", "iterations", "restarts", "nodes", "solve_time"):
-        if all(key in t for t in trees):
-            out[key] = sum(t[key] for t in trees)
+        if any(key in t for t in trees):
+            out[key] = sum(t.get(key, 0) for t in trees)
     out["trees"] = trees
     return out
 
@@ -288,7 +310,8 @@ def plan_to_dict(result: PlanResult, closest: bool = True) -> dict[str, Any]:
         "trace": [{"time": e.time, "max_force": e.max_force, "length": e.length,
                    "c_max": None if math.isinf(e.c_max) else e.c_max,
                    "refinement": None if e.sampled_cost is None else
-                   {"before": e.sampled_cost, "after": e.objective_cost, "time": e.refine_time}}
+                   {"before": e.sampled_cost, "after": e.objective_cost, "time": e.refine_time},
+                   "source": e.source}
                   for e in result.trace],
         "needle": {"kappa_max": s.needle.kappa_max, "diameter": s.needle.diameter,
                    "clearance": s.needle.clearance, "max_length": s.needle.max_length},

@@ -11,10 +11,18 @@ seed and thread count give the same plan; with a budget in seconds the cheapest 
 number in shared memory that each tree lowers and reads at its slice ends, and no tree ever
 waits for another.
 
+With refinement the last child is the pool's polisher instead (:mod:`needle_ompl.polisher`):
+it searches nothing and refines the cheapest plan of any tree round after round, on its own
+core, while the trees search without polishing between their slices. With a budget in
+seconds each search tree puts every plan it accepts into a :class:`PlanSlot` in shared memory
+that the polisher reads between its rounds; in lockstep the polisher is answered with the
+cheapest plan at every meeting (and polishes it during the next slice).
+
 Messages through one pipe per child: first the start of the budget (tree 0's perf_counter
 time, so the children's setup is not part of it), then ``("slice", entries, paths)`` answered by
-``(best cost, stop)``; ``("done", entries, paths, summary)`` when a tree's budget ends; and
-``("error", text)`` if a child fails (tree 0 raises it).
+``(best cost, stop)`` (the polisher's by ``(best cost, stop, best plan)``); ``("done", entries,
+paths, summary)`` when a tree's budget ends; and ``("error", text)`` if a child fails (tree 0
+raises it).
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import contextlib
 import math
 import multiprocessing as mp
 import os
+import pickle
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,19 +49,66 @@ class Improvement:
     path: NeedlePath
 
 
+SLOT_BYTES = 1 << 20
+"""Room for one pickled plan in a :class:`PlanSlot` (a plan of some 30 segments takes 2 kB)."""
+
+
+@dataclass
+class PlanSlot:
+    """The cheapest plan any search tree has put here: pickled into shared memory made before
+    the fork, with its cost and a version that every write raises. Writers never wait for
+    the reader (the lock is held for a copy)."""
+
+    data: Any
+    head: Any
+    lock: Any
+
+    @classmethod
+    def make(cls) -> PlanSlot:
+        ctx = mp.get_context("fork")
+        head = ctx.RawArray("d", 3)  # version, cost, size in bytes
+        head[1] = math.inf
+        return cls(ctx.RawArray("B", SLOT_BYTES), head, ctx.Lock())
+
+    def put(self, path: NeedlePath, cost: float) -> None:
+        """Hold ``path`` if it is cheaper than the plan held."""
+        if not cost < self.head[1]:
+            return
+        blob = pickle.dumps((path, cost), protocol=pickle.HIGHEST_PROTOCOL)
+        if len(blob) > SLOT_BYTES:
+            raise RuntimeError(f"a plan of {len(blob)} bytes does not fit the polisher's slot")
+        with self.lock:
+            if cost < self.head[1]:
+                memoryview(self.data).cast("B")[:len(blob)] = blob
+                self.head[0] += 1
+                self.head[1] = cost
+                self.head[2] = len(blob)
+
+    def take(self, version: float) -> tuple[float, tuple[NeedlePath, float] | None]:
+        """The slot's version and, if it is not ``version``, the plan and cost held."""
+        if self.head[0] == version:
+            return version, None
+        with self.lock:
+            version, size = self.head[0], int(self.head[2])
+            blob = bytes(memoryview(self.data).cast("B")[:size])
+        return version, pickle.loads(blob)
+
+
 @dataclass
 class Shared:
     """What every tree reads and writes without waiting (a budget in seconds): the cheapest cost
-    of any tree so far and tree 0's stop signal, in shared memory made before the fork."""
+    of any tree so far, tree 0's stop signal and the polisher's slot, in shared memory made
+    before the fork."""
 
     cost: Any
     stop: Any
     lock: Any
+    slot: PlanSlot
 
     @classmethod
     def make(cls) -> Shared:
         ctx = mp.get_context("fork")
-        return cls(ctx.RawValue("d", math.inf), ctx.RawValue("b", 0), ctx.Lock())
+        return cls(ctx.RawValue("d", math.inf), ctx.RawValue("b", 0), ctx.Lock(), PlanSlot.make())
 
     def offer(self, cost: float) -> float:
         """Lower the shared cost to ``cost`` if cheaper; the shared cost."""
@@ -70,6 +126,8 @@ class TreeLink:
     shared: Shared
     lockstep: bool
     stop: bool = False
+    plan: NeedlePath | None = None
+    """The polisher's: the cheapest plan of any tree at the last meeting (lockstep)."""
 
     def start(self) -> float:
         """Wait for tree 0's start of the budget (perf_counter seconds, one clock for all)."""
@@ -80,8 +138,9 @@ class TreeLink:
         (a budget in iterations) wait for tree 0's answer; else take the shared cost now."""
         self.conn.send(("slice", entries, paths))
         if self.lockstep:
-            best, stop = self.conn.recv()
+            best, stop, *plan = self.conn.recv()
             self.stop = self.stop or stop
+            self.plan = plan[0] if plan else None
             return best
         self.stop = self.stop or bool(self.shared.stop.value)
         return self.shared.offer(min((e.objective_cost for e in entries), default=math.inf))
@@ -98,17 +157,20 @@ class TreePool:
     pids: list[int]
     shared: Shared
     lockstep: bool
+    polisher: int | None = None
+    """The polisher's index in ``conns`` (None: no polisher)."""
     improvements: list[Improvement] = field(default_factory=list)
     summaries: dict[int, dict[str, Any]] = field(default_factory=dict)
     live: list[int] = field(default_factory=list)
 
     @classmethod
     def fork(cls, children: int, run_child: Callable[[int, TreeLink], dict[str, Any]],
-             lockstep: bool) -> TreePool:
+             lockstep: bool, polisher: bool = False) -> TreePool:
         """Fork ``children`` processes; child k (1-based) runs ``run_child(k, link)`` and
         reports its end by ``link.done``, then exits. ``lockstep``: the trees meet at every
         slice (a budget in iterations: one plan per seed); else they share the cheapest cost
-        through shared memory and never wait for each other."""
+        through shared memory and never wait for each other. ``polisher``: the last child is
+        the polisher (it is answered with the cheapest plan too)."""
         ctx = mp.get_context("fork")
         shared = Shared.make()
         conns, pids = [], []
@@ -129,7 +191,8 @@ class TreePool:
             child_end.close()
             conns.append(parent_end)
             pids.append(pid)
-        return cls(conns, pids, shared, lockstep, live=list(range(len(conns))))
+        return cls(conns, pids, shared, lockstep, children - 1 if polisher else None,
+                   live=list(range(len(conns))))
 
     def start(self, t0: float) -> None:
         """Start every child's budget at tree 0's ``t0``."""
@@ -138,6 +201,11 @@ class TreePool:
 
     def best_cost(self) -> float:
         return min((i.entry.objective_cost for i in self.improvements), default=math.inf)
+
+    def best_path(self) -> NeedlePath | None:
+        """The plan of the cheapest improvement (the first of equals; None: none yet)."""
+        best = min(self.improvements, key=lambda i: i.entry.objective_cost, default=None)
+        return None if best is None else best.path
 
     def _record(self, tree: int, entries: list, paths: list[NeedlePath]) -> None:
         self.improvements += [Improvement(tree, e, p) for e, p in zip(entries, paths, strict=True)]
@@ -172,7 +240,7 @@ class TreePool:
                     self._receive(c)
         best = self.best_cost()
         for c in waiting:
-            self.conns[c].send((best, stop))
+            self.conns[c].send((best, stop, self.best_path()) if c == self.polisher else (best, stop))
 
     def barrier(self, entries: list, paths: list[NeedlePath]) -> float:
         """Tree 0 at the end of a slice: its own improvements, the children's; the cheapest

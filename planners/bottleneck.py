@@ -57,8 +57,9 @@ within a fraction of a percent of theirs)."""
 @dataclass(frozen=True)
 class TraceEntry:
     """One improved solution: seconds since start, bottleneck force (mN/mm), length (mm), the
-    c_max it was found under, its objective cost and, when refined, the cost the search found
-    (``sampled_cost``, objective units) and the seconds refinement took."""
+    c_max it was found under (inf: none), its objective cost and, when refined, the cost it was
+    refined from (``sampled_cost``, objective units), the seconds refinement took and where
+    it came from."""
 
     time: float
     max_force: float
@@ -67,6 +68,9 @@ class TraceEntry:
     objective_cost: float
     sampled_cost: float | None = None
     refine_time: float = 0.0
+    source: str = "search"
+    """``search`` (a solution of the search, refined if ``sampled_cost``), ``polish`` (a
+    polishing round between slices) or ``polisher`` (a round of a pool's polisher)."""
 
 
 class BottleneckPlanner(ob.Planner):
@@ -84,6 +88,8 @@ class BottleneckPlanner(ob.Planner):
         self.refine_plans = bool(refine_plans)
         self.relax = RELAX[problem.objective_name] if relax is None else float(relax)
         self.on_solution = on_solution
+        self.on_plan: Callable[[NeedlePath, float], None] | None = None
+        """Called with every plan accepted and its cost (a pool's polisher's feed)."""
         self.trace: list[TraceEntry] = []
         self.best_path: NeedlePath | None = None
         self.solutions: list[NeedlePath] = []
@@ -102,7 +108,7 @@ class BottleneckPlanner(ob.Planner):
         self.clock: float | None = None
         """perf_counter time the trace's times count from (default: the start of ``solve``)."""
         self.polish = True
-        """Polish the best plan between slices (off in every tree of a pool but the first)."""
+        """Polish the best plan between slices (off in the search trees of a pool with a polisher)."""
         self.shared_updates = 0
         """How often another tree's cheaper plan lowered this tree's threshold."""
         self._shared = math.inf
@@ -184,7 +190,7 @@ class BottleneckPlanner(ob.Planner):
             needle_path = prob.path_from_control(path)
             if self.first_solution_time is None:  # the search's own first solution, as found
                 self.first_solution_time = found
-                self.first_solution = {"max_force": _max_force(prob, needle_path),
+                self.first_solution = {"max_force": max_force(prob, needle_path),
                                        "length": needle_path.total_length}
             sampled, spent = None, 0.0
             if self.refine_plans and cost > ZERO_COST:
@@ -203,7 +209,7 @@ class BottleneckPlanner(ob.Planner):
         return ob.PlannerStatus(ob.PlannerStatus.TIMEOUT)
 
     def _accept(self, needle_path: NeedlePath, path, cost: float, found: float, sampled: float | None,
-                spent: float) -> bool:
+                spent: float, source: str = "search") -> bool:
         """Report a plan if it is cheaper than the best (or as cheap and shorter) and lower
         c_max; ``path`` is its OMPL form (None: made from ``needle_path``)."""
         prob = self.problem
@@ -211,8 +217,8 @@ class BottleneckPlanner(ob.Planner):
                                or (cost <= self.trace[-1].objective_cost
                                    and needle_path.total_length < self.best_path.total_length)):
             return False  # not cheaper; a tie (at a cost of 0) only counts when shorter
-        entry = TraceEntry(found, _max_force(prob, needle_path), needle_path.total_length,
-                           prob.threshold.value, cost, sampled, spent)
+        entry = TraceEntry(found, max_force(prob, needle_path), needle_path.total_length,
+                           prob.threshold.value, cost, sampled, spent, source)
         self.trace.append(entry)
         self.best_path = needle_path
         self.solutions.append(needle_path)
@@ -220,6 +226,8 @@ class BottleneckPlanner(ob.Planner):
         self.getProblemDefinition().addSolutionPath(path, False, 0.0, self.getName())
         if self.on_solution is not None:
             self.on_solution(entry)
+        if self.on_plan is not None:
+            self.on_plan(needle_path, cost)
         prob.threshold.value = min(cost, self._shared) * self._factor()
         return True
 
@@ -297,10 +305,11 @@ class BottleneckPlanner(ob.Planner):
         if not r.after < cost * (1.0 - STALL_TOL):
             return False
         self._polish_level = 0
-        return self._accept(r.path, None, r.after, time.perf_counter() - self._t0, cost, r.time)
+        return self._accept(r.path, None, r.after, time.perf_counter() - self._t0, cost, r.time, "polish")
 
 
-def _max_force(prob: NeedleProblem, path: NeedlePath) -> float:
+def max_force(prob: NeedleProblem, path: NeedlePath) -> float:
+    """The plan's bottleneck force (mN/mm) by the force model."""
     return force.bottleneck_cost(path.curvature, path.length, prob.params, path.tissue)
 
 

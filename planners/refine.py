@@ -17,8 +17,8 @@ solved again, kept if cheaper. Every candidate is checked by the planner's own t
 bounds, the body side and collision of every arc at 0.5 mm with the planner's margin) and its
 cost taken from the force model's own bottleneck routine (in heterogeneous tissue after
 cutting it at the tissue's changes); a candidate that fails or is not cheaper is dropped.
-:func:`refine_for` repeats it with more segments (:mod:`refine_segments`) until it stops
-gaining, then from the plan with its segments moved. It all runs on one BLAS thread
+:func:`refine_rounds.refine_for` repeats it with more segments until it stops gaining, then
+from the plan with its segments moved. It all runs on one BLAS thread
 (:mod:`blas`), so a plan refines the same on any machine.
 """
 
@@ -39,7 +39,7 @@ from needle_ompl.problem import NeedleProblem
 
 from .blas import one_thread
 from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band, types_matter
-from .refine_segments import MIN_SEGMENTS, REMESH_SHARE, remeshed, round_start, split_segments
+from .refine_segments import MIN_SEGMENTS, split_segments
 from .slsqp import minimize_slsqp
 
 ZERO_COST = 1e-9
@@ -56,10 +56,6 @@ types, then types next to those of each cheaper result); a solve that gains more
 GAIN = 0.01
 NEAR_EDGE = 0.02
 """A segment this close (/ kappa_max) to the edge of its type's band is tried in the next."""
-MAX_ROUNDS = 200
-"""Rounds of :func:`refine_for` at most (a slowly converging plan gains a little each round)."""
-REMESHES = 3
-"""Remeshed restarts of :func:`refine_for` without a gain before it ends."""
 FTOL = 1e-8
 """SLSQP's tolerance on the scaled objective (cost / the input plan's cost)."""
 FEASIBLE = -1e-4
@@ -225,55 +221,6 @@ def warm(problem: NeedleProblem) -> None:
     program = ChainProgram(problem, path)
     program.c0 = 1.0
     _solve(program, lambda: False, 1)
-
-
-def refine_for(problem: NeedleProblem, path: NeedlePath, time_limit: float | None = None,
-               max_rounds: int = MAX_ROUNDS, remeshes: int = REMESHES) -> Refinement:
-    """Rounds of :func:`refine`, each from the last result, for up to ``time_limit`` seconds
-    (None: until converged, the result depending on the input alone): a round that gains less
-    than :data:`STALL_TOL` is followed by one from :func:`refine_segments.round_start` (more
-    segments), and the end of those ends a pass, as do ``max_rounds`` rounds. Then, up to
-    ``remeshes`` times in a row, a pass from the converged plan remeshed
-    (:func:`refine_segments.remeshed`, r ceil(n / REMESH_SHARE) merges the r-th time); a
-    cheaper result replaces the plan and the count begins again."""
-    t0 = time.perf_counter()
-
-    def left() -> float | None:
-        return None if time_limit is None else time_limit - (time.perf_counter() - t0)
-
-    best, cost, evaluations = _rounds(problem, path, left, max_rounds)
-    tries = 0
-    while tries < remeshes and best.tissue is None and (time_limit is None or left() > 0.0):
-        tries += 1
-        start = remeshed(best, tries * math.ceil(best.n_segments / REMESH_SHARE))
-        plan, c, e = _rounds(problem, start, left, max_rounds)
-        evaluations += e
-        if c < cost * (1.0 - STALL_TOL):  # a finite cost from _rounds is a valid plan's
-            best, cost, tries = plan, c, 0
-    before = plan_cost(problem, path)
-    after = cost if best is not path else before
-    return Refinement(best, before, after, time.perf_counter() - t0, evaluations)
-
-
-def _rounds(problem: NeedleProblem, path: NeedlePath, left: Callable[[], float | None],
-            max_rounds: int) -> tuple[NeedlePath, float, int]:
-    """One pass of :func:`refine_for`'s rounds from ``path`` while ``left()`` seconds remain
-    (None: no limit): the best valid plan (``path`` if none), its cost (inf if none is valid),
-    the program evaluations."""
-    current, evaluations, level = path, 0, 0
-    cost = plan_cost(problem, path) if plan_valid(problem, path) else math.inf
-    for _ in range(max_rounds):
-        start, remaining = round_start(current, level), left()
-        if start is None or (remaining is not None and remaining <= 0.0):
-            break
-        r = refine(problem, start, remaining)
-        evaluations += r.evaluations
-        gained = False
-        if r.after < cost and plan_valid(problem, r.path):  # the unimproved start may be invalid
-            gained = r.after < cost * (1.0 - STALL_TOL)
-            current, cost = r.path, r.after
-        level = 0 if gained else level + 1
-    return current, cost, evaluations
 
 
 def _solve(program: ChainProgram, halt: Callable[[], bool], max_iterations: int) -> np.ndarray | None:

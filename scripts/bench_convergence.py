@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/bench_convergence.py [--scenes 20] [--seeds 3] [--long 60]
                                                   [--speed-budget 10] [--workers 2] [--out FILE]
-                                                  [--refine-only | --speed-only]
+                                                  [--refine-only | --speed-only [--speed-out FILE]]
 
 On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene and seed:
 
@@ -28,7 +28,8 @@ Prints the ratios (medians and worst) and writes every record as JSON (--out, de
 docs/convergence_bench.json). ``--refine-only``: only the time per refinement and the first
 solutions, printed (a minute; run it from two checkouts in turn to compare them).
 ``--speed-only``: only the speed runs, their levels taken from the baseline and refined
-records of an earlier full run (the --out file, read, not written; some 15 minutes).
+records of an earlier full run (the --out file, read, not written; some 15 minutes); their
+records go to --speed-out.
 """
 
 from __future__ import annotations
@@ -122,11 +123,12 @@ def _fresh_first_solutions(runs: int) -> list[float]:
     return out
 
 
-def _summary(values: list[float]) -> str:
+def _summary(values: list[float], worst=max) -> str:
+    """Median and worst (``worst``: max for cost ratios, min for speed-ups) of the finite values."""
     finite = [v for v in values if math.isfinite(v)]
     if not finite:
         return "n/a"
-    return f"median {statistics.median(finite):.4f}, worst {max(finite):.4f} ({len(finite)}/{len(values)})"
+    return f"median {statistics.median(finite):.4f}, worst {worst(finite):.4f} ({len(finite)}/{len(values)})"
 
 
 def _speed_ups(pairs, by: dict, best_base: dict, own_long: dict) -> tuple[list[float], list[float]]:
@@ -146,7 +148,8 @@ def _speed_ups(pairs, by: dict, best_base: dict, own_long: dict) -> tuple[list[f
 
 def _print_speed_ups(speedups: list[float], speedups_own: list[float], long: float) -> None:
     for name, vals in (("baseline", speedups), ("refined", speedups_own)):
-        print(f"  speed-up --threads 2 vs 1, time to {LEVEL} x the {name} {long:g}-s cost: {_summary(vals)}")
+        print(f"  speed-up --threads 2 vs 1, time to {LEVEL} x the {name} {long:g}-s cost: "
+              f"{_summary(vals, min)}")
 
 
 def _speed_only(args: argparse.Namespace) -> None:
@@ -157,10 +160,13 @@ def _speed_only(args: argparse.Namespace) -> None:
     best_base = {(i, s): _cost_at(by["baseline", i, s]["trace"], args.long) for i, s in pairs}
     own_long = {(i, s): _cost_at(by["refined", i, s]["trace"], args.long) for i, s in pairs}
     _init()
+    speed = []
     for i, s in pairs:
         if math.isfinite(best_base[i, s]):
             for t in (1, 2):
-                by[f"speed-{t}", i, s] = _run((f"speed-{t}", i, s, args.speed_budget, t))
+                speed.append(_run((f"speed-{t}", i, s, args.speed_budget, t)))
+                by[f"speed-{t}", i, s] = speed[-1]
+                Path(args.speed_out).write_text(json.dumps({"args": vars(args), "records": speed}, indent=1))
     _print_speed_ups(*_speed_ups(pairs, by, best_base, own_long), args.long)
 
 
@@ -182,6 +188,8 @@ def main() -> int:
     only = ap.add_mutually_exclusive_group()
     only.add_argument("--refine-only", action="store_true")
     only.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--speed-out", default=str(ROOT / "docs" / "convergence_speed.json"),
+                    help="--speed-only: where its records go (rewritten after every run)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.refine_only:

@@ -20,7 +20,8 @@ from needle_ompl.geometry import arc_apply, arc_to_point
 from needle_ompl.obstacles import Sphere
 from needle_ompl.params import PRESETS
 from needle_ompl.path import NeedlePath
-from needle_ompl.planners.refine import plan_cost, plan_valid, refine, refine_for
+from needle_ompl.planners.refine import plan_cost, plan_valid, refine
+from needle_ompl.planners.refine_rounds import refine_for
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.scene import Needle, Scene
 from needle_ompl.scenes.random_spheres import random_spheres_scene

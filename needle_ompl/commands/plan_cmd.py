@@ -22,8 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time", type=float, default=10.0, metavar="SECONDS", help="time budget")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--threads", type=int, default=None, metavar="N",
-                        help="search trees in parallel processes sharing c_max (default: every core "
-                        "with rgrrt, 1 with OMPL's planners; 1 for the paper's single-thread figures)")
+                        help="processes sharing c_max: search trees, and with refinement one of them "
+                        "a polisher refining the best plan on its own core (default: every core with "
+                        "rgrrt, 1 with OMPL's planners; 1 for the paper's single-thread figures)")
     parser.add_argument("--iterations", type=int, default=None, metavar="N",
                         help="budget in RG-RRT iterations per tree instead of --time seconds: the same "
                         "seed and --threads then give the same plan")
@@ -164,7 +165,10 @@ def _report(scene, result, plan, args: argparse.Namespace, load_time: float, ran
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""
     if result.stats.get("threads", 1) > 1:
-        extra += f" in {result.stats['threads']} trees"
+        roles = [t.get("role") for t in result.stats.get("trees", [])]
+        trees = roles.count("search")
+        extra += f" in {trees} tree{'s' if trees > 1 else ''}"
+        extra += " and a polisher" if "polisher" in roles else ""
     extra += f", scene {load_time:.2f} s, setup {result.stats['setup_time']:.2f} s"
     head = scene.name if rank is None else f"{scene.name} (alternative {rank})"
     if result.solved:

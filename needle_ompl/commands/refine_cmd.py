@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..path import from_dict, read_solved_plan, write_json_atomic
-    from ..planners.refine import REMESHES, plan_fault, refine_for, warm
+    from ..planners.refine import plan_fault, warm
+    from ..planners.refine_rounds import REMESHES, refine_for
     from ..planning import path_fields
     from ..problem import NeedleProblem
     from ..validate import created_folder, output_folder
