@@ -105,6 +105,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
     """
     from .planners.bottleneck import SLICE_ITERATIONS, BottleneckPlanner
+    from .planners.refine import warm as warm_refinement
     from .polisher import run_polisher
     from .tree_pool import TreePool, merged
 
@@ -145,6 +146,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     def run_child(k: int, link) -> None:
         nonlocal t0
         if polisher and k == threads - 1:
+            warm_refinement(problem)  # its pages copied on write now, not in its first rounds
             t0 = link.start()
             run_polisher(problem, link, t0, None if iterations is not None else t0 + time_budget,
                          lambda: stop["interrupted"])

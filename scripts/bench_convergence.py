@@ -1,7 +1,8 @@
 """Benchmark: how close 1-s plans come to the best known, with refinement and with every core.
 
     .venv/bin/python scripts/bench_convergence.py [--scenes 20] [--seeds 3] [--long 60]
-                                                  [--speed-budget 10] [--workers 2] [--out FILE]
+                                                  [--speed-budget 10] [--repeats 1] [--workers 2]
+                                                  [--out FILE]
                                                   [--refine-only | --speed-only [--speed-out FILE]]
 
 On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene and seed:
@@ -16,7 +17,8 @@ On the study's sphere scenes (random_spheres_scene(i), i < --scenes), per scene 
   seconds, each alone on the machine: the time each first reaches 1.05 x the baseline's
   --long-s cost, and 1.05 x the refined planner's own --long-s cost (the first is met by the
   first refinement once refinement beats the baseline, so the second is the one that says
-  what a second core buys).
+  what a second core buys); --repeats times each, --threads 1 and 2 in turn, the median time
+  of the repeats taken.
 
 Then the first solution from a fresh process (``needle-ompl plan --time 0.05``, five
 processes) and the time of one refinement of each scene's sampled plan after 2,560
@@ -131,16 +133,19 @@ def _summary(values: list[float], worst=max) -> str:
     return f"median {statistics.median(finite):.4f}, worst {worst(finite):.4f} ({len(finite)}/{len(values)})"
 
 
-def _speed_ups(pairs, by: dict, best_base: dict, own_long: dict) -> tuple[list[float], list[float]]:
+def _speed_ups(pairs, speed: list[dict], best_base: dict, own_long: dict) -> tuple[list[float], list[float]]:
     """Per scene and seed, (time with --threads 1) / (time with --threads 2) to LEVEL x the
-    baseline's and the refined planner's --long-s cost, where both reach it."""
+    baseline's and the refined planner's --long-s cost (each the median over the repeats),
+    where both reach it."""
+    traces: dict[tuple[int, int, int], list] = {}
+    for r in speed:
+        traces.setdefault((r["threads"], r["scene"], r["seed"]), []).append(r["trace"])
     speedups, speedups_own = [], []
     for i, s in pairs:
-        if not math.isfinite(best_base[i, s]):
+        if not math.isfinite(best_base[i, s]) or (1, i, s) not in traces or (2, i, s) not in traces:
             continue
-        t1, t2 = (by[f"speed-{t}", i, s]["trace"] for t in (1, 2))
         for level, out in ((LEVEL * best_base[i, s], speedups), (LEVEL * own_long[i, s], speedups_own)):
-            a, b = _time_to(t1, level), _time_to(t2, level)
+            a, b = (statistics.median(_time_to(tr, level) for tr in traces[t, i, s]) for t in (1, 2))
             if math.isfinite(a) and math.isfinite(b) and b > 0:
                 out.append(a / b)
     return speedups, speedups_own
@@ -163,11 +168,12 @@ def _speed_only(args: argparse.Namespace) -> None:
     speed = []
     for i, s in pairs:
         if math.isfinite(best_base[i, s]):
-            for t in (1, 2):
-                speed.append(_run((f"speed-{t}", i, s, args.speed_budget, t)))
-                by[f"speed-{t}", i, s] = speed[-1]
-                Path(args.speed_out).write_text(json.dumps({"args": vars(args), "records": speed}, indent=1))
-    _print_speed_ups(*_speed_ups(pairs, by, best_base, own_long), args.long)
+            for _ in range(args.repeats):
+                for t in (1, 2):
+                    speed.append(_run((f"speed-{t}", i, s, args.speed_budget, t)))
+                    Path(args.speed_out).write_text(json.dumps({"args": vars(args), "records": speed},
+                                                               indent=1))
+    _print_speed_ups(*_speed_ups(pairs, speed, best_base, own_long), args.long)
 
 
 def _print_call_times(refine_times: list[float], firsts: list[float]) -> None:
@@ -183,6 +189,9 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--long", type=float, default=60.0)
     ap.add_argument("--speed-budget", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="speed runs per scene, seed and thread count, one after the other (each "
+                         "time to a level the median of its repeats)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "docs" / "convergence_bench.json"))
     only = ap.add_mutually_exclusive_group()
@@ -204,7 +213,8 @@ def main() -> int:
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(args.workers, initializer=_init) as pool:
         records = pool.map(_run, single, chunksize=1)
-    speed = [_run((f"speed-{t}", i, s, args.speed_budget, t)) for i, s in pairs for t in (1, 2)]
+    speed = [_run((f"speed-{t}", i, s, args.speed_budget, t))
+             for i, s in pairs for _ in range(args.repeats) for t in (1, 2)]
     records += speed
     refine_times = _refine_times(args.scenes)
     firsts = _fresh_first_solutions(5)
@@ -234,7 +244,7 @@ def main() -> int:
         if math.isfinite(best_length[i, s]):
             per_scene["length refined 1 s"].append(
                 _cost_at(by["length-refined", i, s]["trace"], 1.0) / best_length[i, s])
-    speedups, speedups_own = _speed_ups(pairs, by, best_base, own_long)
+    speedups, speedups_own = _speed_ups(pairs, speed, best_base, own_long)
     print(f"{args.scenes} scenes x {args.seeds} seeds, force objective unless said; cost / the baseline's "
           f"best at {args.long:g} s ({time.perf_counter() - t0:.0f} s):")
     for name, vals in per_scene.items():
