@@ -23,11 +23,19 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from .path import NeedlePath
 from .planners.bottleneck import TraceEntry, max_force
 from .planners.refine import STALL_TOL, ZERO_COST
 from .planners.refine_rounds import Rounds
 from .problem import NeedleProblem
+from .tree_pool import TreeLink
 
+ROUND_ITERATIONS = 20
+"""SLSQP iterations per solve of a polisher's round (refinement's own limit is 100): a long
+solve is cut into several rounds, each reported and the next started from it with more
+segments, so the polisher's chain reaches a given cost sooner (on 14 sphere scenes x 3
+seeds, median time to 1.05 x the 60-s cost 0.21 s against 0.29 s with 100; the same cost at
+2 s)."""
 IDLE_SECONDS = 0.001
 """How long the polisher sleeps between two looks at the slot once its rounds have ended."""
 
@@ -45,14 +53,15 @@ class Polisher:
         self.cost = math.inf
         """The cheapest cost offered or reached."""
         self.entries: list[TraceEntry] = []
-        self.paths: list = []
+        self.paths: list[NeedlePath] = []
         self.refine_times: list[float] = []
 
-    def offer(self, path, cost: float) -> None:
+    def offer(self, path: NeedlePath, cost: float) -> None:
         """A plan of ``cost``: polished from now on if cheaper than the best so far by more
         than STALL_TOL (its first round adds segments: the plan is a refined one)."""
         if cost < self.cost * (1.0 - STALL_TOL) and cost > ZERO_COST:
-            self.rounds = Rounds(self.problem, path, self.left, first_level=1, stop=self.over, gain_level=1)
+            self.rounds = Rounds(self.problem, path, self.left, first_level=1, stop=self.over,
+                                 gain_level=1, max_iterations=ROUND_ITERATIONS)
             self.cost = cost
 
     def step(self) -> bool:
@@ -73,19 +82,21 @@ class Polisher:
             self.cost = cost
         return True
 
-    def unreported(self) -> tuple[list[TraceEntry], list]:
+    def unreported(self) -> tuple[list[TraceEntry], list[NeedlePath]]:
+        """The rounds' entries and plans not yet handed over (from now on counted as handed)."""
         out = self.entries, self.paths
         self.entries, self.paths = [], []
         return out
 
     def summary(self) -> dict[str, Any]:
+        """The polisher's statistics, keyed like a search tree's (``stats["trees"]``)."""
         return {"role": "polisher", "first_solution_time": None, "first_solution": None,
                 "refinements": len(self.refine_times), "polishings": len(self.refine_times),
                 "refine_time": sum(self.refine_times), "iterations": 0,
                 "best_cost": None if math.isinf(self.cost) else self.cost}
 
 
-def run_polisher(problem: NeedleProblem, link, clock: float, deadline: float | None,
+def run_polisher(problem: NeedleProblem, link: TreeLink, clock: float, deadline: float | None,
                  interrupted: Callable[[], bool]) -> None:
     """The polisher's life in a pool (module docstring), its budget starting at ``clock``:
     with a budget in seconds until ``deadline`` (perf_counter time), tree 0's stop signal or

@@ -22,7 +22,7 @@ from collections.abc import Callable, Generator, Iterator
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
 
-from .refine import STALL_TOL, Refinement, plan_cost, plan_valid, refine
+from .refine import MAX_ITERATIONS, STALL_TOL, Refinement, plan_cost, plan_valid, refine
 from .refine_segments import REMESH_SHARE, remeshed, round_start
 
 MAX_ROUNDS = 200
@@ -37,7 +37,8 @@ class Rounds:
     first round (0: the plan itself; 1: more segments, for a plan just refined), ``gain_level``
     that of a round after a gain (0: the same segments again; 1: more segments at once, which
     descends faster, each round adding freedom, but may leave a gain at the same segments
-    to a later round); ``stop()``, if given, ends a round early (and the rounds with it).
+    to a later round); ``stop()``, if given, ends a round early (and the rounds with it);
+    ``max_iterations``: SLSQP iterations per solve of a round.
 
     ``best`` / ``cost`` is the cheapest valid plan any round has reached so far (``path`` and
     its cost, inf if invalid, before any); ``result`` the plan and cost the rounds end on
@@ -47,10 +48,12 @@ class Rounds:
     def __init__(self, problem: NeedleProblem, path: NeedlePath,
                  left: Callable[[], float | None] = lambda: None, first_level: int = 0,
                  max_rounds: int = MAX_ROUNDS, remeshes: int = REMESHES,
-                 stop: Callable[[], bool] | None = None, gain_level: int = 0) -> None:
+                 stop: Callable[[], bool] | None = None, gain_level: int = 0,
+                 max_iterations: int = MAX_ITERATIONS) -> None:
         self.problem = problem
         self.stop = stop
         self.gain_level = gain_level
+        self.max_iterations = max_iterations
         self.start = path
         self.start_cost = plan_cost(problem, path)
         self.best = path
@@ -97,7 +100,7 @@ class Rounds:
             if start is None or (remaining is not None and remaining <= 0.0) or (
                     self.stop is not None and self.stop()):
                 break
-            r = refine(self.problem, start, remaining, stop=self.stop)
+            r = refine(self.problem, start, remaining, max_iterations=self.max_iterations, stop=self.stop)
             self.evaluations += r.evaluations
             gained = False
             if r.after < cost and plan_valid(self.problem, r.path):  # the unimproved start may be invalid
