@@ -159,5 +159,8 @@ def test_plan_command_with_threads_and_iterations(tmp_path):
         assert r.returncode == 0, r.stderr
         assert "in 1 tree and a polisher" in r.stdout and f"{SLICE_ITERATIONS} iterations)" in r.stdout
         outs.append(json.loads(out.read_text()))
+        trace = outs[-1]["trace"]  # the summary: the search's last plan as sampled -> the plan's cost
+        origin = [e for e in trace if e["source"] == "search"][-1]["refinement"]["before"]
+        assert f"refined {origin:.4g} -> {trace[-1]['refinement']['after']:.4g} mN/mm" in r.stdout
     assert outs[0]["segments"] == outs[1]["segments"]
     assert outs[0]["stats"]["threads"] == 2

@@ -177,11 +177,11 @@ def _report(scene, result, plan, args: argparse.Namespace, load_time: float, ran
         if scene.skin is not None and entry.get("point") is not None:
             x, y, z = entry["point"]
             where = f", entry ({x:.1f}, {y:.1f}, {z:.1f}) at {entry['angle']:.3f} rad to the normal"
-        refined = [e for e in result.trace if e.sampled_cost is not None]
-        if refined:
-            last = refined[-1]
+        # the plan descends from the search's last solution, refined and then polished
+        origin = next((e for e in reversed(result.trace) if e.source == "search"), None)
+        if origin is not None and origin.sampled_cost is not None:
             unit = "mm" if result.objective == "length" else "mN/mm"
-            where += (f", refined {last.sampled_cost:.4g} -> {last.objective_cost:.4g} {unit}"
+            where += (f", refined {origin.sampled_cost:.4g} -> {result.trace[-1].objective_cost:.4g} {unit}"
                       f" ({result.stats['refinements']} refinements, {result.stats['refine_time']:.3f} s)")
         print(f"solved {head}: max force {plan['max_force']:.4g} mN/mm, "
               f"length {plan['length']:.2f} mm{where}, "
