@@ -143,6 +143,13 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
 
     polisher = threads > 1 and refine
 
+    def beside_polisher(d: BottleneckPlanner, shared) -> None:
+        """A search tree of a pool with a polisher: no polishing of its own, and (a budget in
+        seconds) every plan it accepts handed to the polisher's slot at once."""
+        d.polish = False
+        if iterations is None:
+            d.on_plan = shared.slot.put
+
     def run_child(k: int, link) -> None:
         nonlocal t0
         if polisher and k == threads - 1:
@@ -155,9 +162,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         t0 = link.start()  # tree 0's start of the budget
         child.on_slice, child.clock = link.barrier, t0
         if polisher:
-            child.polish = False
-            if iterations is None:
-                child.on_plan = link.shared.slot.put
+            beside_polisher(child, link.shared)
         child.solve(budget(child_inner, lambda: link.stop))
         link.done(*child.unreported(), _tree_stats(child_inner, child))
 
@@ -172,9 +177,7 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         pool.start(t0)
         driver.on_slice = _barrier(pool, driver, on_solution)
         if polisher:
-            driver.polish = False
-            if iterations is None:
-                driver.on_plan = pool.shared.slot.put
+            beside_polisher(driver, pool.shared)
     try:
         driver.solve(budget(inner))
         if pool is not None:
