@@ -28,47 +28,53 @@ import numpy as np
 
 from needle_ompl.force import proximal_force_scalar
 
+from .rgrrt_tree import arc_back_into
 
-@numba.njit(cache=True, inline="always")
-def _arc_back(p, R, kappa, phi, u, out_p, out_R):
-    """The frame at signed arc length u along the arc (kappa, phi) from (p, R)."""
-    c, s = math.cos(phi), math.sin(phi)
-    a = kappa * u
-    if abs(a) < 1e-9:
-        lat = kappa * u * u / 2.0
-        ax = u
-    else:
-        lat = (1.0 - math.cos(a)) / kappa
-        ax = math.sin(a) / kappa
-    dx, dy, dz = lat * c, lat * s, ax
+
+@numba.njit(cache=True)
+def _copy(src, dst):
+    """dst[...] = src for arrays of one shape, element by element (a slice assignment would
+    compile numba's shape-mismatch error formatting, seconds of first-run compile)."""
+    for idx in np.ndindex(src.shape):
+        dst[idx] = src[idx]
+
+
+@numba.njit(cache=True)
+def _tip_frame_into(R0, wx, wy, out):
+    """out = R0 Rot((wx, wy, 0)): the tip frame turned about its own x and y axes (Rodrigues)."""
+    a = math.hypot(wx, wy)
+    if a < 1e-300:
+        _copy(R0, out)
+        return
+    x, y = wx / a, wy / a
+    c, s = math.cos(a), math.sin(a)
+    C = 1.0 - c
+    L00, L01, L02 = c + x * x * C, x * y * C, y * s
+    L10, L11, L12 = x * y * C, c + y * y * C, -x * s
+    L20, L21, L22 = -y * s, x * s, c
     for i in range(3):
-        out_p[i] = p[i] + R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
-    bx, by = -s, c
-    ca, sa = math.cos(a), math.sin(a)
-    C = 1.0 - ca
-    L00, L01, L02 = ca + bx * bx * C, bx * by * C, by * sa
-    L10, L11, L12 = bx * by * C, ca + by * by * C, -bx * sa
-    L20, L21, L22 = -by * sa, bx * sa, ca
-    for i in range(3):
-        r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
-        out_R[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
-        out_R[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
-        out_R[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
+        r0, r1, r2 = R0[i, 0], R0[i, 1], R0[i, 2]
+        out[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
+        out[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
+        out[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
 
 
 @numba.njit(cache=True)
 def tip_frame(R0, wx, wy):
     """R0 Rot((wx, wy, 0)): the tip frame turned about its own x and y axes (Rodrigues)."""
-    a = math.hypot(wx, wy)
-    if a < 1e-300:
-        return R0.copy()
-    x, y = wx / a, wy / a
-    c, s = math.cos(a), math.sin(a)
-    C = 1.0 - c
-    L = np.array([[c + x * x * C, x * y * C, y * s],
-                  [x * y * C, c + y * y * C, -x * s],
-                  [-y * s, x * s, c]])
-    return R0 @ L
+    out = np.empty((3, 3))
+    _tip_frame_into(R0, wx, wy, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _start_frame(target, R0, free_dir, wx, wy, p, R):
+    """(p, R) = the chain's tip frame: the target and R0, turned by (wx, wy) if ``free_dir``."""
+    _copy(target, p)
+    if free_dir:
+        _tip_frame_into(R0, wx, wy, R)
+    else:
+        _copy(R0, R)
 
 
 @numba.njit(cache=True)
@@ -87,14 +93,13 @@ def chain_ends(X, free_dir, target, R0):
     p2 = np.empty(3)
     R2 = np.empty((3, 3))
     for b in range(B):
-        p[:] = target
-        R[:, :] = tip_frame(R0, X[b, 0], X[b, 1]) if free_dir else R0
+        _start_frame(target, R0, free_dir, X[b, 0], X[b, 1], p, R)
         for j in range(m):
-            _arc_back(p, R, X[b, off + 3 * j], X[b, off + 3 * j + 1], -X[b, off + 3 * j + 2], p2, R2)
-            p[:] = p2
-            R[:, :] = R2
-        P[b] = p
-        Q[b] = R
+            arc_back_into(p, R, X[b, off + 3 * j], X[b, off + 3 * j + 1], -X[b, off + 3 * j + 2], p2, R2)
+            _copy(p2, p)
+            _copy(R2, R)
+        _copy(p, P[b])
+        _copy(R, Q[b])
     return P, Q
 
 
@@ -160,22 +165,21 @@ def chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts, ref_p, 
     for b in range(B):
         j0 = first[b]
         if j0 > 0:
-            pts[b, : offsets[j0]] = ref_pts[: offsets[j0]]
-            seg_p[b, :j0] = ref_p[:j0]
-            seg_R[b, :j0] = ref_R[:j0]
-            p[:] = ref_p[j0]
-            R[:, :] = ref_R[j0]
+            _copy(ref_pts[: offsets[j0]], pts[b, : offsets[j0]])
+            _copy(ref_p[:j0], seg_p[b, :j0])
+            _copy(ref_R[:j0], seg_R[b, :j0])
+            _copy(ref_p[j0], p)
+            _copy(ref_R[j0], R)
         else:
             j0 = 0
-            p[:] = target
-            R[:, :] = tip_frame(R0, X[b, 0], X[b, 1]) if free_dir else R0
+            _start_frame(target, R0, free_dir, X[b, 0], X[b, 1], p, R)
         for j in range(j0, m + 1):
             if j < m:
                 kap, ph, ell = X[b, off + 3 * j], X[b, off + 3 * j + 1], X[b, off + 3 * j + 2]
             else:
                 kap, ph, ell = last[b, 0], last[b, 1], last[b, 2]
-            seg_p[b, j] = p
-            seg_R[b, j] = R
+            _copy(p, seg_p[b, j])
+            _copy(R, seg_R[b, j])
             c = counts[j]
             cs, sn = math.cos(ph), math.sin(ph)
             ux = R[0, 0] * cs + R[0, 1] * sn
@@ -199,11 +203,11 @@ def chain_samples(X, last, free_dir, target, R0, counts, first, ref_pts, ref_p, 
                 pts[b, k, 0] = p[0] + ux * lat + R[0, 2] * ax
                 pts[b, k, 1] = p[1] + uy * lat + R[1, 2] * ax
                 pts[b, k, 2] = p[2] + uz * lat + R[2, 2] * ax
-            _arc_back(p, R, kap, ph, -ell, p2, R2)
-            p[:] = p2
-            R[:, :] = R2
-        base_p[b] = p
-        base_R[b] = R
+            arc_back_into(p, R, kap, ph, -ell, p2, R2)
+            _copy(p2, p)
+            _copy(R2, R)
+        _copy(p, base_p[b])
+        _copy(R, base_R[b])
     return pts, seg_p, seg_R, base_p, base_R
 
 
@@ -284,7 +288,7 @@ def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_r
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")  # F / c0 with c0 = 0 (a straight plan): inf, no raise
 def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphere, centers, radii, required,
                  low, high, cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos,
                  target_axis, target_cos, length_objective, rot_type, norot_type, single, F_p_rot,
@@ -321,10 +325,13 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphe
     extra = 4 + (1 if entry_cos > -2.0 else 0) + (1 if target_cos > -2.0 else 0)
     g = np.empty((B, C + extra))
     total = np.empty(B)
+    Rt = np.empty((3, 3))
     for b in range(B):
-        g[b, : margins.shape[1]] = margins[b]
-        g[b, margins.shape[1]: C] = clear[b]
-        total[b] = ell[b].sum()
+        _copy(margins[b], g[b, : margins.shape[1]])
+        _copy(clear[b], g[b, margins.shape[1]: C])
+        total[b] = 0.0
+        for j in range(m + 1):
+            total[b] += ell[b, j]
         ok = zb[b] > 0.0
         g[b, C] = zb[b] if ok else -1.0
         g[b, C + 1] = (kap[b, m] - band_lo) / kappa_max if ok else -1.0
@@ -336,13 +343,16 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphe
                        + base_R[b, 2, 2] * entry_dir[2]) - entry_cos
             k += 1
         if target_cos > -2.0:
-            Rt = tip_frame(R0, X[b, 0], X[b, 1])
+            _tip_frame_into(R0, X[b, 0], X[b, 1], Rt)
             g[b, k] = (Rt[0, 2] * target_axis[0] + Rt[1, 2] * target_axis[1] + Rt[2, 2] * target_axis[2]
                        - target_cos)
     if length_objective:
         F = np.empty((B, 1))
-        F[:, 0] = total / c0
+        for b in range(B):
+            F[b, 0] = total[b] / c0
     else:
-        F = force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot, mu_norot,
-                        f_c) / c0
+        F = force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot, mu_norot, f_c)
+        for b in range(B):
+            for t in range(F.shape[1]):
+                F[b, t] /= c0
     return F, g, pts, seg_p, seg_R, base_p, base_R, margins, clear

@@ -124,8 +124,40 @@ def nearest_reachable(q, pos, rot, key, depth, n, key_max, kappa_max, depth_max,
 
 
 @numba.njit(cache=True)
+def arc_back_into(p, R, kappa, phi, u, out_p, out_R):
+    """(out_p, out_R) = the frame at signed arc length u along the arc (kappa, phi) from (p, R):
+    out_p = p + R (lat cos phi, lat sin phi, ax) with lat = (1 - cos a) / kappa, ax = sin a / kappa
+    (kappa u^2 / 2 and u when |a| < 1e-9), a = kappa u, and out_R = R Rot(b, a) about the binormal
+    b = (-sin phi, cos phi, 0). Scalar arithmetic only: no temporaries, no BLAS."""
+    c, s = math.cos(phi), math.sin(phi)
+    a = kappa * u
+    if abs(a) < 1e-9:
+        lat = kappa * u * u / 2.0
+        ax = u
+    else:
+        lat = (1.0 - math.cos(a)) / kappa
+        ax = math.sin(a) / kappa
+    dx, dy, dz = lat * c, lat * s, ax
+    for i in range(3):
+        out_p[i] = p[i] + R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
+    bx, by = -s, c
+    ca, sa = math.cos(a), math.sin(a)
+    C = 1.0 - ca
+    L00, L01, L02 = ca + bx * bx * C, bx * by * C, by * sa
+    L10, L11, L12 = bx * by * C, ca + by * by * C, -bx * sa
+    L20, L21, L22 = -by * sa, bx * sa, ca
+    for i in range(3):
+        r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
+        out_R[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
+        out_R[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
+        out_R[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
+
+
+@numba.njit(cache=True)
 def backward_arc(p, R, kappa, phi, ell):
-    """Frame after running the arc (kappa, phi) a distance ell toward the base (length -ell)."""
+    """Frame after running the arc (kappa, phi) a distance ell toward the base (length -ell): the
+    frame :func:`arc_back_into` gives at u = -ell, in numpy's matrix products (their round-off is
+    the search's: plans stay bit-identical across releases)."""
     c = math.cos(phi)
     s = math.sin(phi)
     a = -kappa * ell

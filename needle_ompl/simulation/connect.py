@@ -171,12 +171,16 @@ def connections(fan_p, fan_R, fan_kappa, fan_len, pos, rot, n_rot, n_norot, forc
                     nr, nn, c = edge_step(nr, nn, c, fan_kappa[f], fan_len[f], kappa_max, F_p_rot,
                                           F_p_norot, mu_rot, mu_norot, f_c, single)
                 c = with_prefix(nr, nn, c, env_rot, env_norot, unstarted_rot, unstarted_norot)
-            if m == out_f.size:
-                grow = 2 * m
-                out_f = np.concatenate((out_f, np.empty(grow - m, np.int64)))
-                out_i = np.concatenate((out_i, np.empty(grow - m, np.int64)))
-                out_arc = np.concatenate((out_arc, np.empty((grow - m, 3))))
-                out_c = np.concatenate((out_c, np.empty(grow - m)))
+            if m == out_f.size:  # double the buffers, copied element by element (concatenate
+                # would compile numba's shape-mismatch messages: seconds of first-run compile)
+                new_f = np.empty(2 * m, np.int64)
+                new_i = np.empty(2 * m, np.int64)
+                new_arc = np.empty((2 * m, 3))
+                new_c = np.empty(2 * m)
+                for k in range(m):
+                    new_f[k], new_i[k], new_c[k] = out_f[k], out_i[k], out_c[k]
+                    new_arc[k, 0], new_arc[k, 1], new_arc[k, 2] = out_arc[k, 0], out_arc[k, 1], out_arc[k, 2]
+                out_f, out_i, out_arc, out_c = new_f, new_i, new_arc, new_c
             out_f[m] = f
             out_i[m] = i
             out_arc[m, 0] = kappa

@@ -80,9 +80,9 @@ def _residual(p, R, x, ell, target, target_R, fixed):
         bx, by = x[2 * j], x[2 * j + 1]
         p, R = backward_arc(p, R, math.hypot(bx, by), math.atan2(by, bx), -ell[j])
     r = np.empty(4 if fixed else 2)
-    d = p - target
-    r[0] = d[0] * R[0, 0] + d[1] * R[1, 0] + d[2] * R[2, 0]
-    r[1] = d[0] * R[0, 1] + d[1] * R[1, 1] + d[2] * R[2, 1]
+    d0, d1, d2 = p[0] - target[0], p[1] - target[1], p[2] - target[2]
+    r[0] = d0 * R[0, 0] + d1 * R[1, 0] + d2 * R[2, 0]
+    r[1] = d0 * R[0, 1] + d1 * R[1, 1] + d2 * R[2, 1]
     if fixed:
         r[2] = R[0, 2] * target_R[0, 0] + R[1, 2] * target_R[1, 0] + R[2, 2] * target_R[2, 0]
         r[3] = R[0, 2] * target_R[0, 1] + R[1, 2] * target_R[1, 1] + R[2, 2] * target_R[2, 1]
@@ -94,10 +94,13 @@ def _linearised(p, R, x, ell, target, target_R, fixed):
     """Residual and its finite-difference Jacobian in x."""
     r = _residual(p, R, x, ell, target, target_R, fixed)
     J = np.empty((r.size, x.size))
+    xk = x.copy()
     for k in range(x.size):
-        xk = x.copy()
-        xk[k] += _DB
-        J[:, k] = (_residual(p, R, xk, ell, target, target_R, fixed) - r) / _DB
+        xk[k] = x[k] + _DB
+        rk = _residual(p, R, xk, ell, target, target_R, fixed)
+        xk[k] = x[k]
+        for i in range(r.size):
+            J[i, k] = (rk[i] - r[i]) / _DB
     return r, J
 
 

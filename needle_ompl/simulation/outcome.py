@@ -56,10 +56,10 @@ def centreline_points(kappa, phi, length, p0, R0, spacing):
         count = max(1, math.ceil(length[j] / spacing))
         for i in range(count):
             q, _ = backward_arc(p, R, kappa[j], phi[j], -length[j] * i / count)
-            out[m] = q
+            out[m, 0], out[m, 1], out[m, 2] = q[0], q[1], q[2]
             m += 1
         p, R = backward_arc(p, R, kappa[j], phi[j], -length[j])
-    out[m] = p
+    out[m, 0], out[m, 1], out[m, 2] = p[0], p[1], p[2]
     return out
 
 

@@ -245,10 +245,10 @@ class Replanner:
                  reach: float):
         """The cheapest feasible connection to nodes lo..hi-1, or None."""
         t, P = self.tree, self.params
-        fi, ni, arc2, cost = connections(
-            fan_p, fan_R, arcs[:, 0], arcs[:, 2], t.pos[lo:hi], t.rot[lo:hi], t.n_rot[lo:hi],
-            t.n_norot[lo:hi], t.force[lo:hi], t.depth[lo:hi], self.branch_k[lo:hi],
-            hi - lo, self.free_node - lo, self.cone_cos,
+        fi, ni, arc2, cost = connections(  # contiguous columns: one compiled specialisation
+            fan_p, fan_R, np.ascontiguousarray(arcs[:, 0]), np.ascontiguousarray(arcs[:, 2]),
+            t.pos[lo:hi], t.rot[lo:hi], t.n_rot[lo:hi], t.n_norot[lo:hi], t.force[lo:hi], t.depth[lo:hi],
+            self.branch_k[lo:hi], hi - lo, self.free_node - lo, self.cone_cos,
             self.target_cone_cos if lo == 0 else self.cone_cos, inserted, depth_left, reach,
             self.kappa_max, P.F_p_rot, P.F_p_norot, P.mu_rot, P.mu_norot, P.f_c, P.is_single,
             self.problem.length_cost, *pre)

@@ -135,7 +135,7 @@ def trace(kappa, phi, length, factor, p0, R0):
     p, R = p0.copy(), R0.copy()
     for j in range(kappa.size):
         p, R = backward_arc(p, R, kappa[j] * factor, phi[j], -length[j])
-        out[j] = p
+        out[j, 0], out[j, 1], out[j, 2] = p[0], p[1], p[2]
     return out, R
 
 
