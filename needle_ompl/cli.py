@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from . import __version__
 from .commands import COMMANDS
 from .errors import NeedleOmplError
+from .planners.blas import pin_before_loading
 
 EXIT_OK = 0
 EXIT_INPUT = 2
@@ -84,16 +85,14 @@ def join_negative_values(argv: Sequence[str], parser: argparse.ArgumentParser) -
     return out
 
 
-BLAS_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-"""One BLAS thread per process unless the environment says otherwise: the commands' parallelism
-is processes (search trees, study and simulation workers), and BLAS threads in each of them
-would oversubscribe the cores (refinement ran 3-4 times slower with two trees on two cores)."""
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """Parse, run, and map errors to exit codes with a one-line message."""
-    for name in BLAS_THREADS:  # before numpy is first imported
-        os.environ.setdefault(name, "1")
+    """Parse, run, and map errors to exit codes with a one-line message.
+
+    One BLAS thread per process unless the environment says otherwise (set before numpy is first
+    imported): the commands' parallelism is processes (search trees, study and simulation
+    workers), and BLAS threads in each of them would oversubscribe the cores (refinement ran 3-4
+    times slower with two trees on two cores)."""
+    pin_before_loading()
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(selected_command(argv))
     args = parser.parse_args(join_negative_values(argv, parser))

@@ -26,6 +26,7 @@ tissue (mu_rot, mu_norot, f_c) may override the model's constants (heterogeneous
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -353,11 +354,9 @@ def shear_depth(kappa, length, params: ForceParams, f_shear: float,
     """Smallest insertion depth (mm) at which the current shape's max f_perp exceeds f_shear.
 
     None if it never does. Within a segment the shape cost is continuous and non-decreasing in
-    depth (brentq brackets it); it may jump at a join where the parameter set changes (then
-    the join is the depth); at depth 0+ it is already kappa_1 F_p.
+    depth (bisection brackets it, to 1e-9 mm); it may jump at a join where the parameter set
+    changes (then the join is the depth); at depth 0+ it is already kappa_1 F_p.
     """
-    from scipy.optimize import brentq
-
     kappa = np.asarray(kappa, float)
     length = np.asarray(length, float)
     tis = _tissue(params, tissue, kappa.size)
@@ -373,10 +372,27 @@ def shear_depth(kappa, length, params: ForceParams, f_shear: float,
         if cost_at(k, 0.0) > f_shear:
             return float(bounds[k])
         if length[k] > 0.0 and cost_at(k, float(length[k])) > f_shear:
-            u = brentq(lambda x, k=k: cost_at(k, x) - f_shear, 0.0, float(length[k]),
-                       xtol=1e-9, rtol=1e-12)
-            return float(bounds[k] + u)
+            return float(bounds[k] + _first_above(lambda x, k=k: cost_at(k, x), f_shear,
+                                                  float(length[k]), SHEAR_DEPTH_TOL))
     return None
+
+
+SHEAR_DEPTH_TOL = 1e-9
+"""mm: how closely :func:`shear_depth` brackets the depth within a segment."""
+
+
+def _first_above(cost: Callable[[float], float], level: float, hi: float, tol: float) -> float:
+    """The u in [0, hi] where a continuous non-decreasing ``cost`` with cost(0) <= level <
+    cost(hi) first exceeds ``level``, to within ``tol`` (bisection: log2(hi / tol) steps; scipy's
+    root finders would cost their package's 0.3 s import in every plan)."""
+    lo = 0.0
+    while hi - lo > 2.0 * tol:
+        mid = 0.5 * (lo + hi)
+        if cost(mid) > level:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,12 +5,56 @@ variables and a hundred rows gain nothing from threads, and a multi-threaded BLA
 another order: the same plan refined with OMP_NUM_THREADS set and unset, or on machines of
 different core counts, could end in different local minima. :data:`one_thread`, a decorator,
 holds every loaded BLAS to one thread during the call and restores it after (threadpoolctl;
-some 40 us a call).
+some 40 us a call). A process that pinned every BLAS to one thread before loading any (the
+CLI does, and says so with :data:`MARK`, which its worker processes inherit) has nothing to
+hold: there the decorator calls through, and threadpoolctl (0.1 s to load and list the
+libraries) is never imported.
 """
 
 from __future__ import annotations
 
-import scipy.optimize  # noqa: F401  (loads scipy's BLAS before the controller lists libraries)
-from threadpoolctl import ThreadpoolController
+import functools
+import os
+from collections.abc import Callable
+from typing import Any
 
-one_thread = ThreadpoolController().wrap(limits=1, user_api="blas")
+PINNED = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""Environment variables that, all set to 1, hold OpenBLAS, MKL and OpenMP to one thread."""
+
+MARK = "NEEDLE_OMPL_BLAS_PINNED"
+"""Set to 1 by a process that set :data:`PINNED` to 1 before it loaded numpy (a setting made
+after a BLAS has loaded does not reach it, so the variables alone prove nothing)."""
+
+
+def pin_before_loading() -> None:
+    """Pin every BLAS to one thread unless the environment says otherwise, and mark it when all
+    are pinned; call it before numpy is first imported."""
+    for name in PINNED:
+        os.environ.setdefault(name, "1")
+    if all(os.environ[name] == "1" for name in PINNED):
+        os.environ[MARK] = "1"
+
+
+def pinned() -> bool:
+    """Whether this process (or the one it came from) pinned every BLAS before loading any."""
+    return os.environ.get(MARK) == "1" and all(os.environ.get(name) == "1" for name in PINNED)
+
+
+@functools.cache
+def _limiter() -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    import scipy.optimize  # noqa: F401  (loads scipy's BLAS before the controller lists libraries)
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController().wrap(limits=1, user_api="blas")
+
+
+def one_thread(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``func`` run with every loaded BLAS held to one thread (see the module's docstring)."""
+
+    @functools.wraps(func)
+    def call(*args: Any, **kwargs: Any) -> Any:
+        if pinned():
+            return func(*args, **kwargs)
+        return _limiter()(func)(*args, **kwargs)
+
+    return call

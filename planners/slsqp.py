@@ -7,14 +7,42 @@ loop hands the routine the caller's arrays, filled in place. The routine (Kraft'
 scipy 1.16+ ships it) asks by its ``mode``: 1 for f(x) and c(x), -1 for grad f(x) and the
 constraints' Jacobian; 0 or a positive exit mode ends it. Inequality constraints only:
 c(x) >= 0 row-wise.
+
+The routine's extension module is loaded from its file alone: importing it the usual way runs
+``scipy.optimize``'s package initialisation first (every optimiser, scipy.sparse and
+scipy.linalg: some 0.3 s), of which it needs nothing.
 """
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
+import sys
 from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
-from scipy.optimize._slsqplib import slsqp  # scipy >= 1.16 (pyproject.toml)
+
+MODULE = "scipy.optimize._slsqplib"  # scipy >= 1.16 (pyproject.toml)
+
+
+def _routine_module() -> ModuleType:
+    """scipy's compiled SLSQP module (the one already imported, or loaded from its file)."""
+    if MODULE in sys.modules:
+        return sys.modules[MODULE]
+    scipy_dir = Path(importlib.util.find_spec("scipy").origin).parent
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        file = scipy_dir / "optimize" / f"_slsqplib{suffix}"
+        if file.exists():
+            spec = importlib.util.spec_from_file_location(MODULE, file)
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            return module
+    raise ImportError(f"{MODULE} not found under {scipy_dir}: needle-ompl needs scipy >= 1.16")
+
+
+slsqp = _routine_module().slsqp
 
 
 def minimize_slsqp(values: Callable[[np.ndarray, np.ndarray], float],

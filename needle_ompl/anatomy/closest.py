@@ -30,12 +30,15 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .grid import Box, grow, index_box
 from .obstacle import SegmentationObstacle
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 from .refine import refined_affine, refinement
 from .structures import Segmentation, Structure
 
@@ -71,7 +74,10 @@ def structure_distances(ob: SegmentationObstacle, points: np.ndarray
                         ) -> list[tuple[Structure, StructureDistance | None]]:
     """Each obstacle structure of ``ob`` with its distance near ``points`` (m, 3) (world mm,
     say a path's centreline samples), or None when no voxel of it lies within :data:`RANGE`
-    of their box."""
+    of their box. (scipy.spatial is imported here, not with the module: a plan in a world of
+    spheres needs none of it.)"""
+    from scipy.spatial import cKDTree
+
     seg = ob.segmentation
     points = np.asarray(points, float).reshape(-1, 3)
     shell = shell_voxels(ob)
