@@ -25,6 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                            "chest-ct) or derive vessels from a CT"),
     "simulate": ("simulate_cmd", "execute plans under curvature and sensing uncertainty, replanning for "
                  "shaft force from the sensed tip (or open loop); many runs, resumable"),
+    "warm": ("warm_cmd", "compile every kernel the commands run, in parallel, into numba's cache "
+             "(once after installing; scripts/setup.sh runs it)"),
     "view": ("view_cmd", "show plans in a 3-D viewer (live in the browser, or a static HTML file)"),
 }
 """Command name -> (module under this package, one-line help)."""

@@ -1,0 +1,110 @@
+"""`needle-ompl warm`: compile every kernel the commands run and store it in numba's cache.
+
+A fresh install has no compiled code: the first ``plan`` would spend its setup compiling the
+search's and refinement's kernels (some 10 s of one core), the first ``simulate`` or ``risk``
+the closed loop's, the first segmentation scene the distance field's. This command compiles
+them all once, as the commands themselves call them (the same argument types, so the same
+specialisations), spread over processes: :data:`JOBS` are independent groups of kernels,
+the largest first, run ``--jobs`` at a time in fresh interpreters. Each kernel is cached
+beside its source (numba ``cache=True``), so every later process loads it in milliseconds;
+``scripts/setup.sh`` runs this after installing the package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from importlib.resources import files
+from multiprocessing import get_context
+
+from ..errors import InputError
+
+SPHERES = str(files("needle_ompl.scenes") / "default.yaml")
+SEGMENTATION = str(files("needle_ompl.scenes") / "lung_phantom" / "scene.yaml")
+
+
+def _problem(scene_file: str, objective: str = "force"):
+    from .. import scene as scene_mod
+    from ..problem import NeedleProblem
+
+    return NeedleProblem(scene_mod.load(scene_file), objective)
+
+
+def refinement() -> None:
+    """Refinement's chain program and SLSQP (:func:`needle_ompl.planners.refine.warm`)."""
+    from ..planners.refine import warm
+
+    warm(_problem(SPHERES))
+
+
+def search() -> None:
+    """RG-RRT's search and the sphere world's checks, with either objective."""
+    from .. import planning
+    from ..scene import load
+
+    scene = load(SPHERES)
+    for objective in ("force", "length"):
+        planning.plan(scene, objective, "rgrrt", seed=0, refine=False, iterations=50)
+
+
+def closed_loop() -> None:
+    """The closed loop's kernels: sensing, local correction, tree replanning, outcome."""
+    from .. import planning
+    from ..scene import load
+    from ..simulation.needle import Uncertainty
+    from ..simulation.outcome import outcome
+    from ..simulation.run import LOCAL_REPLAN_EVERY, Loop, simulate
+
+    result = planning.plan(load(SPHERES), "force", "rgrrt", seed=0, refine=False, iterations=2000)
+    if result.path is None:
+        raise RuntimeError(f"no plan on {SPHERES} to execute")
+    problem = _problem(SPHERES)
+    noise = Uncertainty(0.15, 0.1, 0.05, 0.3)
+    for loop in (Loop(LOCAL_REPLAN_EVERY, 0.05, local=True), Loop(2.0, 0.05)):
+        executed = simulate(problem, result.path, noise, loop, seed=0)
+        outcome(problem, executed.path)
+
+
+def segmentation() -> None:
+    """A segmentation world's distance field and its checks (the lung phantom)."""
+    _problem(SEGMENTATION).warm()
+
+
+JOBS = {"refinement": refinement, "closed-loop": closed_loop, "segmentation": segmentation,
+        "search": search}
+"""Name -> job, the longest first (they are handed out in this order; the closed loop plans,
+so the search's kernels are mostly cached by the time their own job runs)."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="processes compiling at once (default: every core)")
+    parser.add_argument("--only", choices=tuple(JOBS), action="append",
+                        help="compile this group only (repeatable; default: all)")
+
+
+def _timed(name: str) -> tuple[str, float, float]:
+    """(name, wall s, CPU s) of one job."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    JOBS[name]()
+    return name, time.perf_counter() - t0, time.process_time() - c0
+
+
+def run(args: argparse.Namespace) -> int:
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    if jobs < 1:
+        raise InputError("--jobs", "", f"must be >= 1, got {jobs}")
+    names = args.only or list(JOBS)
+    t0 = time.perf_counter()
+    # a fresh interpreter per job: OMPL's random generator takes one seed per process
+    with ProcessPoolExecutor(min(jobs, len(names)), mp_context=get_context("spawn"),
+                             max_tasks_per_child=1) as pool:
+        for done in as_completed([pool.submit(_timed, name) for name in names]):
+            name, seconds, cpu = done.result()
+            print(f"  {name}: {seconds:.1f} s ({cpu:.1f} s CPU)", file=sys.stderr)
+    print(f"warm: {len(names)} kernel groups compiled and cached in {time.perf_counter() - t0:.1f} s "
+          f"({min(jobs, len(names))} processes)")
+    return 0
