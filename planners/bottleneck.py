@@ -103,7 +103,7 @@ class BottleneckPlanner(ob.Planner):
         self.polishings = 0
         """How many of those were polishing rounds of the best plan."""
         self.on_slice: Callable[[list[TraceEntry], list[NeedlePath]], float] | None = None
-        """Set by a pool of trees (:mod:`needle_ompl.tree_pool`): called at the end of every
+        """Set by a pool of trees (:mod:`needle_ompl.driver.tree_pool`): called at the end of every
         slice with the improvements since the last call; returns the cheapest cost of any tree."""
         self.clock: float | None = None
         """perf_counter time the trace's times count from (default: the start of ``solve``)."""

@@ -9,7 +9,7 @@ remeshed (:func:`refine_segments.remeshed`, r ceil(n / REMESH_SHARE) merges the 
 result cheaper by more than STALL_TOL replaces the plan and the count begins again.
 
 :func:`refine_for` runs every round (``needle-ompl refine``); a pool's polishing process
-(:mod:`needle_ompl.polisher`) runs :class:`Rounds` one round at a time, looking for a cheaper
+(:mod:`needle_ompl.driver.polisher`) runs :class:`Rounds` one round at a time, looking for a cheaper
 plan from the search between two.
 """
 

@@ -22,13 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy.distance_field import DistanceFieldWorld
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.mesh_world import MeshWorld
 from needle_ompl.anatomy.obstacle import REPRESENTATIONS, SegmentationObstacle
 from needle_ompl.collision import CollisionWorld, SphereWorld, world_for
+from needle_ompl.driver import planning
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.scenes.random_spheres import WORKSPACE_HIGH, WORKSPACE_LOW, random_spheres_scene
 

@@ -54,7 +54,7 @@ REFINE_ITERATIONS = 2560
 
 
 def _init() -> None:
-    from needle_ompl.planning import plan
+    from needle_ompl.driver.planning import plan
     from needle_ompl.scenes.random_spheres import random_spheres_scene
 
     plan(random_spheres_scene(0), "force", "rgrrt", 0.2, 0)
@@ -71,7 +71,7 @@ def _time_to(trace: list[tuple[float, float]], level: float) -> float:
 
 
 def _run(job: tuple[str, int, int, float, int]) -> dict:
-    from needle_ompl.planning import plan
+    from needle_ompl.driver.planning import plan
     from needle_ompl.scenes.random_spheres import random_spheres_scene
 
     kind, scene_seed, seed, budget, threads = job
@@ -90,8 +90,8 @@ def _refine_times(scenes: int, repeats: int = 3) -> list[float]:
     """Seconds of one refinement of each scene's sampled plan after REFINE_ITERATIONS RG-RRT
     iterations (seed 0, unrefined: the same plans on any machine), the fastest of
     ``repeats`` runs each (after one warm-up)."""
+    from needle_ompl.driver.planning import plan
     from needle_ompl.planners.refine import refine
-    from needle_ompl.planning import plan
     from needle_ompl.problem import NeedleProblem
     from needle_ompl.scenes.random_spheres import random_spheres_scene
 

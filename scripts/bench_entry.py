@@ -121,7 +121,7 @@ def grid_points(scene, spacing: float) -> tuple[np.ndarray, np.ndarray]:
 
 def _plan_point(args) -> dict:
     """One grid point as a point insertion (forked worker)."""
-    from needle_ompl.planning import plan, plan_to_dict
+    from needle_ompl.driver.planning import plan, plan_to_dict
     from needle_ompl.scene import default_bounds
 
     i, p, n, budget = args

@@ -52,8 +52,8 @@ def _run(job: tuple[int, str, float, float]) -> dict:
     from ompl import util as ou
 
     from needle_ompl import plugins
+    from needle_ompl.driver.planning import seed_ompl
     from needle_ompl.planners.bottleneck import BottleneckPlanner
-    from needle_ompl.planning import seed_ompl
     from needle_ompl.problem import NeedleProblem
     from needle_ompl.scenes.random_spheres import random_spheres_scene
 

@@ -14,12 +14,12 @@ import pytest
 import yaml
 from scipy import ndimage
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy import field_cache
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.obstacle import GROWTH, SegmentationObstacle
 from needle_ompl.anatomy.seg_nrrd import write_seg_nrrd
+from needle_ompl.driver import planning
 
 SHAPE = (64, 70, 52)
 SPACING = np.array([1.1, 0.9, 1.3])

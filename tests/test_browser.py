@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.driver import planning
 from needle_ompl.viz import browser
 
 pytestmark = pytest.mark.browser
@@ -224,7 +224,7 @@ def test_a_skin_scene_shows_its_skin_and_where_each_alternative_enters(page, tmp
     import nibabel as nib
     from test_skin import TARGET, affine, masks
 
-    from needle_ompl.alternatives import alternatives
+    from needle_ompl.driver.alternatives import alternatives
 
     folder = tmp_path / "segmentations"
     folder.mkdir()

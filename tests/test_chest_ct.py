@@ -11,10 +11,10 @@ import pytest
 import slicerio
 import yaml
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy.vessels import VESSEL_COLOUR, vessel_mask
 from needle_ompl.cli import main
+from needle_ompl.driver import planning
 from needle_ompl.scenes import chest_ct
 
 SHIPPED = Path(__file__).resolve().parents[1] / "scenes" / "chest_ct" / chest_ct.SCENE_NAME

@@ -12,12 +12,12 @@ import nibabel as nib
 import numpy as np
 import pytest
 
-from needle_ompl import planning
 from needle_ompl.anatomy import field_cache
 from needle_ompl.anatomy.closest import RANGE, structure_distances
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.obstacle import SegmentationObstacle
 from needle_ompl.closest import closest_approaches, describe
+from needle_ompl.driver import planning
 from needle_ompl.export.centreline import read as read_export
 from needle_ompl.path import from_dict, load
 from needle_ompl.scene import load as load_scene

@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from needle_ompl import planning, scene
+from needle_ompl import scene
 from needle_ompl.anatomy import markups_points
+from needle_ompl.driver import planning
 from needle_ompl.export import centreline, slicer_markups
 from needle_ompl.params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION
 from needle_ompl.path import NeedlePath

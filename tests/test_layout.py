@@ -141,7 +141,7 @@ def test_the_top_of_the_package_holds_the_model_and_the_ompl_problem():
     sub_systems = {"fitting", "gelbench", "rundata", "ranking", "jobs", "experiments", "benchmark",
                    "study_analysis"}
     assert not top & sub_systems
-    assert {"force", "params", "path", "geometry", "space", "problem", "planning"} <= top
+    assert {"force", "params", "path", "geometry", "space", "problem"} <= top
 
 
 def test_nothing_a_build_makes_is_under_version_control():

@@ -12,8 +12,8 @@ import pytest
 import yaml
 from plancheck import check_plan
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.driver import planning
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.cli import main
+from needle_ompl.driver import planning
 from needle_ompl.viz import colours, figures
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,7 +15,8 @@ import pytest
 from plancheck import check_plan, rk4_centreline
 from scipy.integrate import solve_ivp
 
-from needle_ompl import force, planning
+from needle_ompl import force
+from needle_ompl.driver import planning
 from needle_ompl.geometry import arc_apply, arc_to_point
 from needle_ompl.obstacles import Sphere
 from needle_ompl.params import PRESETS

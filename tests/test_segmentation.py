@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import yaml
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy import label_map as seg
 from needle_ompl.anatomy.distance_field import DistanceFieldWorld
@@ -21,6 +20,7 @@ from needle_ompl.anatomy.obstacle import SegmentationObstacle
 from needle_ompl.anatomy.surface import surface_mesh
 from needle_ompl.anatomy.tissue import tissue_lookup
 from needle_ompl.collision import SphereWorld, world_for
+from needle_ompl.driver import planning
 from needle_ompl.errors import InputError
 from needle_ompl.geometry import arc_points, frame_from_direction
 

@@ -16,9 +16,9 @@ import pytest
 from jobfiles import wait_for_lines
 
 from needle_ompl import force, params
+from needle_ompl.driver.planning import plan
 from needle_ompl.geometry import arc_apply, frame_from_direction
 from needle_ompl.path import NeedlePath, from_dict
-from needle_ompl.planning import plan
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 from needle_ompl.simulation.arcs import bevel_angle, merged_segments

@@ -15,7 +15,7 @@ import pytest
 import yaml
 from plancheck import check_plan
 
-from needle_ompl import planning
+from needle_ompl.driver import planning
 from needle_ompl.errors import InputError
 from needle_ompl.geometry import arc_points
 from needle_ompl.scenes.random_spheres import SphereProtocol, random_spheres_scene

@@ -16,8 +16,8 @@ import yaml
 from needle_ompl import force, params
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy.label_map import write_nifti
+from needle_ompl.driver.planning import plan, plan_to_dict
 from needle_ompl.path import from_dict
-from needle_ompl.planning import plan, plan_to_dict
 
 LAYERS = {1: (0.05, 0.05, 10.0), 2: (0.5, 0.6, 120.0)}  # label: (mu_rot, mu_norot, f_c)
 SPLIT_Z = 60.0

@@ -1,4 +1,4 @@
-"""Parallel search trees sharing c_max (needle_ompl.tree_pool), run for real in forked processes."""
+"""Parallel search trees sharing c_max (needle_ompl.driver.tree_pool), run for real in forked processes."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 from plancheck import check_plan
 
-from needle_ompl import force, planning
+from needle_ompl import force
+from needle_ompl.driver import planning
+from needle_ompl.driver.tree_pool import PlanSlot
 from needle_ompl.path import NeedlePath
 from needle_ompl.planners.bottleneck import RELAX, SLICE_ITERATIONS
 from needle_ompl.scenes.random_spheres import random_spheres_scene
-from needle_ompl.tree_pool import PlanSlot
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 

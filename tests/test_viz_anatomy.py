@@ -15,11 +15,11 @@ import pytest
 import slicerio
 import umsgpack
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
-from needle_ompl.alternatives import alternatives
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.reading import read_segmentation
+from needle_ompl.driver import planning
+from needle_ompl.driver.alternatives import alternatives
 from needle_ompl.errors import InputError
 from needle_ompl.viz import (
     anatomy_colours,

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.driver import planning
 from needle_ompl.errors import InputError
 from needle_ompl.obstacles import Sphere
 from needle_ompl.viz import colours, meshcat_obstacles, meshcat_scene, page, shapes, static

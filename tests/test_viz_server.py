@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from needle_ompl import planning
 from needle_ompl import scene as scene_mod
+from needle_ompl.driver import planning
 from needle_ompl.viz import browser
 from needle_ompl.viz.server import ID_ROUTE, LOOPBACK, ServerError, ViewerServer
 

@@ -48,8 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .. import planning
     from .. import scene as scene_mod
+    from ..driver import planning
     from ..path import write_json_atomic
     from ..validate import created_folder, output_folder
 
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         spec = None
     if args.alternatives < 1:
         raise InputError("--alternatives", "", f"must be >= 1, got {args.alternatives}")
-    from ..alternatives import DEFAULT_SPACING
+    from ..driver.alternatives import DEFAULT_SPACING
 
     spacing = DEFAULT_SPACING if args.alternatives_spacing is None else args.alternatives_spacing
     if not (math.isfinite(spacing) and spacing > 0):
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
                              iterations=args.iterations)
 
     if args.alternatives > 1:
-        from ..alternatives import alternatives
+        from ..driver.alternatives import alternatives
 
         results = alternatives(scene, args.alternatives, spacing, plan_once) or [plan_once(scene)]
     else:
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         plans.append(plan)
         _report(scene, result, plan, args, load_time, rank if len(results) > 1 else None)
     if out is not None:
-        from ..alternatives import numbered
+        from ..driver.alternatives import numbered
 
         with created_folder(out.parent, "--out"):
             for rank, plan in enumerate(plans, 1):

@@ -26,10 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..driver.planning import path_fields
     from ..path import from_dict, read_solved_plan, write_json_atomic
     from ..planners.refine import plan_fault, warm
     from ..planners.refine_rounds import REMESHES, refine_for
-    from ..planning import path_fields
     from ..problem import NeedleProblem
     from ..validate import created_folder, output_folder
     from .risk_cmd import plan_scene_file

@@ -30,7 +30,7 @@ from ..validate import mapping, number, require, vector
 from ..viz.colours import read_plan
 
 POINT_SPACING = 0.5
-"""mm between the plan's points (``needle_ompl.planning.POINT_SPACING``, not imported: OMPL)."""
+"""mm between the plan's points (``needle_ompl.driver.planning.POINT_SPACING``, not imported: OMPL)."""
 POINT_TOLERANCE = 1e-6
 """mm: largest allowed distance between a file point and the re-sampled centreline."""
 

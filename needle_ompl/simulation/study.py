@@ -147,8 +147,8 @@ def plan_file(folder: Path, index: int) -> Path:
 
 def make_plans(sim: Simulation, folder: Path) -> None:
     """The initial plan of every scene not yet planned (the parent's work, before the runs)."""
+    from ..driver.planning import plan, plan_to_dict
     from ..path import from_dict, read_json
-    from ..planning import plan, plan_to_dict
 
     (folder / PLANS).mkdir(exist_ok=True)
     for i in range(sim.envs):
@@ -224,7 +224,7 @@ def _remote_job(sim_dict: dict[str, Any], folder: str, index: int, run: int) -> 
 def _worker_init() -> None:
     """A quiet worker (:func:`needle_ompl.studies.jobs.quiet_worker`) with the compiled kernels loaded
     by simulating once."""
-    from ..planning import plan
+    from ..driver.planning import plan
     from ..problem import NeedleProblem
     from ..scenes.random_spheres import random_spheres_scene
     from .needle import Uncertainty

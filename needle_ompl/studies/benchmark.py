@@ -19,7 +19,7 @@ from ompl import tools as ot
 from ompl import util as ou
 
 from .. import plugins
-from ..planning import seed_ompl
+from ..driver.planning import seed_ompl
 from ..problem import NeedleProblem
 from ..scene import Scene
 

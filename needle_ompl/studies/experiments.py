@@ -127,7 +127,7 @@ def _scene_file(path: str):
 
 def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
     """Plan one (scene, objective) run and return its record (runs in a worker)."""
-    from ..planning import plan, plan_to_dict
+    from ..driver.planning import plan, plan_to_dict
 
     t0 = time.perf_counter()
     scene = study_scene(study, index)
@@ -149,7 +149,7 @@ def run_job(study: Study, index: int, objective: str) -> dict[str, Any]:
 def _worker_init() -> None:
     """A quiet worker (:func:`needle_ompl.studies.jobs.quiet_worker`) with the numba cache loaded by
     planning once."""
-    from ..planning import plan
+    from ..driver.planning import plan
     from ..scenes.random_spheres import random_spheres_scene
 
     jobs.quiet_worker()

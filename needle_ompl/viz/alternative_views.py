@@ -3,7 +3,7 @@
 ``plan --alternatives K`` writes the K best plans through different parts of the skin, each
 with its ``entry`` (``point``, ``normal``, ``angle``). Shown together (in any order), the plans
 with an entry point are ranked per objective by that objective's cost, as
-:func:`needle_ompl.alternatives.alternatives` ranks them: the length (mm) for the length
+:func:`needle_ompl.driver.alternatives.alternatives` ranks them: the length (mm) for the length
 objective, else the bottleneck f_perp (mN/mm). When an objective has two or more of them they
 are labelled ``alternative 1``, ``alternative 2``, ... (``<objective> alternative k`` when
 several objectives are shown) and captioned with their cost for the legend

@@ -14,9 +14,9 @@ import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
+from ..scene import Scene
 from .planning import PlanResult
-from .scene import Scene
 
 DEFAULT_SPACING = 20.0
 """mm between the entry points of alternative plans."""
@@ -45,7 +45,7 @@ def alternatives(scene: Scene, count: int, spacing: float, plan_once: Callable[[
 
 
 def _cost(result: PlanResult) -> float:
-    from . import force
+    from .. import force
 
     p = result.path
     if result.objective == "length":

@@ -11,7 +11,7 @@ seed and thread count give the same plan; with a budget in seconds the cheapest 
 number in shared memory that each tree lowers and reads at its slice ends, and no tree ever
 waits for another.
 
-With refinement the last child is the pool's polisher instead (:mod:`needle_ompl.polisher`):
+With refinement the last child is the pool's polisher instead (:mod:`needle_ompl.driver.polisher`):
 it searches nothing and refines the cheapest plan of any tree round after round, on its own
 core, while the trees search without polishing between their slices. With a budget in
 seconds each search tree puts every plan it accepts into a :class:`PlanSlot` in shared memory
@@ -37,7 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .path import NeedlePath
+from ..path import NeedlePath
 
 
 @dataclass

@@ -1,5 +1,5 @@
 """A pool's polisher: one process that refines the cheapest plan of any search tree, round
-after round, while the trees search (:mod:`needle_ompl.tree_pool`).
+after round, while the trees search (:mod:`needle_ompl.driver.tree_pool`).
 
 With one tree, search and polishing share a core: a polishing round of the best plan runs
 between two slices of some 0.1 s of search, so a plan's chain of rounds (each 10-200 ms)
@@ -23,11 +23,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from .path import NeedlePath
-from .planners.bottleneck import TraceEntry, max_force
-from .planners.refine import STALL_TOL, ZERO_COST
-from .planners.refine_rounds import Rounds
-from .problem import NeedleProblem
+from ..path import NeedlePath
+from ..planners.bottleneck import TraceEntry, max_force
+from ..planners.refine import STALL_TOL, ZERO_COST
+from ..planners.refine_rounds import Rounds
+from ..problem import NeedleProblem
 from .tree_pool import TreeLink
 
 ROUND_ITERATIONS = 20

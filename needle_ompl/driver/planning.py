@@ -10,7 +10,7 @@ patch's / cone's axis, null without one, ``angle`` between the needle and it, ra
 ``max_force``, ``length``, ``c_max`` (null: none yet, or a polisher's round),
 ``refinement``: the objective's cost ``before`` and ``after`` refinement and its ``time``,
 null when not refined; ``source``: ``search``, ``polish`` (a round between slices) or
-``polisher`` (:mod:`needle_ompl.polisher`)), ``needle``, ``force_model``,
+``polisher`` (:mod:`needle_ompl.driver.polisher`)), ``needle``, ``force_model``,
 ``scene``, ``stats`` (with several processes each one's under ``trees``) and ``closest``
 (the closest approach of the centreline to every obstacle, nearest first: ``obstacle``,
 ``distance`` mm, ``depth`` mm from the insertion point, ``point``; :mod:`needle_ompl.closest`);
@@ -31,12 +31,12 @@ import numpy as np
 from ompl import base as ob
 from ompl import util as ou
 
-from . import force, plugins
-from .closest import closest_approaches
-from .insertion import region_of
-from .path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
-from .problem import NeedleProblem
-from .scene import Scene
+from .. import force, plugins
+from ..closest import closest_approaches
+from ..insertion import region_of
+from ..path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
+from ..problem import NeedleProblem
+from ..scene import Scene
 
 POINT_SPACING = 0.5
 
@@ -91,9 +91,9 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
 
     With ``refine`` every solution is refined (:mod:`needle_ompl.planners.refine`) inside
     the budget. ``threads`` > 1 runs that many processes sharing c_max
-    (:mod:`needle_ompl.tree_pool`): RG-RRT trees (tree 0 has ``seed``, tree k a seed derived
+    (:mod:`needle_ompl.driver.tree_pool`): RG-RRT trees (tree 0 has ``seed``, tree k a seed derived
     from it), and with ``refine`` the last of them a polisher instead
-    (:mod:`needle_ompl.polisher`) while the trees search without polishing.
+    (:mod:`needle_ompl.driver.polisher`) while the trees search without polishing.
     ``iterations``: the budget is that many RG-RRT iterations per tree instead of seconds
     (rounded up to whole slices of :data:`SLICE_ITERATIONS` with more than one tree), so the
     same seed and thread count give the same plan.
@@ -104,8 +104,8 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
 
     SIGINT (Ctrl-C) ends the search early and keeps the best plan found so far.
     """
-    from .planners.bottleneck import SLICE_ITERATIONS, BottleneckPlanner
-    from .planners.refine import warm as warm_refinement
+    from ..planners.bottleneck import SLICE_ITERATIONS, BottleneckPlanner
+    from ..planners.refine import warm as warm_refinement
     from .polisher import run_polisher
     from .tree_pool import TreePool, merged
 
