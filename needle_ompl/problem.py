@@ -26,8 +26,8 @@ from ompl import control as oc
 from . import force
 from .collision import SAFETY_MARGIN, CollisionWorld, world_for
 from .geometry import arc_apply, arc_to_point, frame_from_direction
-from .insertion import region_of
 from .path import NeedlePath
+from .regions.insertion import region_of
 from .scene import Scene
 from .space import (
     COST,

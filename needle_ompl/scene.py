@@ -26,7 +26,7 @@ A ``position`` of the insertion site or the target may also be a string naming a
 
 An insertion ``radius`` > 0 makes the insertion site a patch of the body surface: the disc of
 that radius around ``position`` normal to ``direction`` (pointing into the body), entered at an
-angle of at most ``max_angle`` to it (see :mod:`needle_ompl.insertion`).
+angle of at most ``max_angle`` to it (see :mod:`needle_ompl.regions.insertion`).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from .collision import SAFETY_MARGIN
 from .errors import InputError
 from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
-from .skin import SkinRegion, build_region, parse_spec
+from .regions.skin import SkinRegion, build_region, parse_spec
 from .validate import mapping, no_unknown_keys, number, read_text, require, vector
 
 SCENE_FORMAT = "needle-ompl/scene"
@@ -95,7 +95,7 @@ class Scene:
     skin: SkinRegion | None = None
     target_max_angle: float | None = None
     """With ``target_direction``: the needle may arrive within this angle (rad) of it (a cone)."""
-    """Entry anywhere on the admissible skin (:mod:`needle_ompl.skin`); ``insertion`` is then
+    """Entry anywhere on the admissible skin (:mod:`needle_ompl.regions.skin`); ``insertion`` is then
     its reference point."""
 
     def to_dict(self) -> dict[str, Any]:

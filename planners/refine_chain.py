@@ -40,7 +40,7 @@ from needle_ompl.geometry import frame_from_direction
 from needle_ompl.params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
-from needle_ompl.skin import INSIDE_SLACK
+from needle_ompl.regions.skin import INSIDE_SLACK
 
 from .refine_kernels import arc_to_point_raw, arcs_to_point, chain_ends, chain_samples, program_rows
 

@@ -81,7 +81,7 @@ def test_a_ball_meets_a_voxel_exactly_when_its_distance_to_the_voxel_is_within_t
 def test_the_cropped_cached_body_has_the_whole_images_skin_within_reach(tmp_path):
     """A body that the reach crops on several sides: its skin points within max_length equal
     those of the whole mask's field, and the second open memory-maps what the first stored."""
-    from needle_ompl.skin import BodySource
+    from needle_ompl.regions.skin import BodySource
 
     n = (70, 60, 50)
     x = np.indices(n).reshape(3, -1).T * 1.5 - np.array([52.0, 45.0, 37.0])

@@ -11,7 +11,7 @@ from plancheck import rk4_centreline
 from needle_ompl import scene as scene_mod
 from needle_ompl.driver.planning import plan, plan_to_dict
 from needle_ompl.errors import InputError
-from needle_ompl.insertion import InsertionRegion
+from needle_ompl.regions.insertion import InsertionRegion
 
 BLOCKER = (np.array([0.0, 0.0, 14.0]), 9.0)
 MAX_ANGLE = 0.35

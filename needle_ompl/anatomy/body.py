@@ -1,7 +1,7 @@
 """The body a needle enters through the skin: a voxel mask and its depth field.
 
 Three sources, as a scene's ``insertion: {region: skin, body: ...}`` names them
-(:mod:`needle_ompl.skin`):
+(:mod:`needle_ompl.regions.skin`):
 
 - ``{image: SEG, structure: NAME}``: one structure of a segmentation, such as
   TotalSegmentator's ``body`` mask;

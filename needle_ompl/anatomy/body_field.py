@@ -60,7 +60,7 @@ class Body:
 
 def open_body(source_spec: Any, source: str, obstacles: tuple, target: np.ndarray, max_length: float,
               cache_dir: Path | None) -> Body:
-    """The :class:`Body` of ``source_spec`` (a :class:`needle_ompl.skin.BodySource`) for a needle
+    """The :class:`Body` of ``source_spec`` (a :class:`needle_ompl.regions.skin.BodySource`) for a needle
     of ``max_length`` reaching ``target``, from the cache in ``cache_dir`` (default: the folder
     of the body's image) when it holds it; ``obstacles``: the scene's, whose opened
     segmentations it reuses."""

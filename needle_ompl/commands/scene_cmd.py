@@ -282,7 +282,7 @@ def _from_segmentation(args: argparse.Namespace) -> scene_mod.Scene:
 
 def _skin_insertion(args: argparse.Namespace, seg, image: Path, mark: np.ndarray | None, out: Path
                     ) -> dict[str, Any]:
-    """The scene's ``insertion`` for ``--entry skin`` (:mod:`needle_ompl.skin`)."""
+    """The scene's ``insertion`` for ``--entry skin`` (:mod:`needle_ompl.regions.skin`)."""
     if args.insertion_normal is not None or args.patch_radius:
         raise InputError("--entry", "", "skin entry takes the normal from the skin: no --insertion-normal "
                          "or --patch-radius")

@@ -1,6 +1,6 @@
 """Alternative plans through different parts of the skin (``plan --alternatives K``).
 
-Greedy exclusion: plan on the scene's admissible skin (:mod:`needle_ompl.skin`); exclude the
+Greedy exclusion: plan on the scene's admissible skin (:mod:`needle_ompl.regions.skin`); exclude the
 ball of radius ``spacing`` around that plan's entry point from the skin; plan again; and so
 on, K runs of the same budget and seed (or until a run finds nothing). Every entry point then
 lies at least ``spacing`` from every other (each later one lies outside the earlier balls).

@@ -33,9 +33,9 @@ from ompl import util as ou
 
 from .. import force, plugins
 from ..closest import closest_approaches
-from ..insertion import region_of
 from ..path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
 from ..problem import NeedleProblem
+from ..regions.insertion import region_of
 from ..scene import Scene
 
 POINT_SPACING = 0.5

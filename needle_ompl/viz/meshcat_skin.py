@@ -1,7 +1,7 @@
 """Meshcat drawing of a skin-entry scene's body surface and of where each plan enters.
 
 A scene whose needle may enter anywhere on the skin (``scene.skin``, a
-:class:`needle_ompl.skin.SkinRegion`) is drawn with its body surface, light and mostly
+:class:`needle_ompl.regions.skin.SkinRegion`) is drawn with its body surface, light and mostly
 transparent, in two switchable nodes under ``skin/``::
 
     skin/surface        the body surface (away from the entry area, when that is drawn)

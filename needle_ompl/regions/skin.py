@@ -39,11 +39,11 @@ from typing import Any
 
 import numpy as np
 
-from .anatomy.body import BODY_HU
-from .anatomy.body_field import Body
-from .errors import InputError
-from .geometry import arc_points
-from .validate import mapping, no_unknown_keys, number, require, vector
+from ..anatomy.body import BODY_HU
+from ..anatomy.body_field import Body
+from ..errors import InputError
+from ..geometry import arc_points
+from ..validate import mapping, no_unknown_keys, number, require, vector
 
 INSIDE_SLACK = 0.1
 """mm: how far outside the body surface (D = 0, the voxel faces) a shaft point may lie."""
@@ -91,8 +91,8 @@ class BodySource:
 
     def segmentation(self, source: str, obstacles=()):
         """The segmentation of ``image`` (one an obstacle of ``obstacles`` has opened already)."""
-        from .anatomy.catalogue import open_segmentation
-        from .anatomy.field_cache import FieldCache
+        from ..anatomy.catalogue import open_segmentation
+        from ..anatomy.field_cache import FieldCache
 
         path = self.resolved(str(self.image))
         if not path.exists():
@@ -103,8 +103,8 @@ class BodySource:
 
     def content(self, source: str, obstacles=()) -> tuple[str, Path]:
         """(hash of the body's files' bytes, the folder of its image)."""
-        from .anatomy.field_cache import content_hash
-        from .anatomy.reading import source_files
+        from ..anatomy.field_cache import content_hash
+        from ..anatomy.reading import source_files
 
         if self.ct is not None:
             path = self.resolved(self.ct)
@@ -117,8 +117,8 @@ class BodySource:
         """(body mask, affine) of the image, or of the axial slices whose voxels can lie in the
         world box ``reach`` (:func:`needle_ompl.anatomy.body.axial_slab`: the holes are filled
         per axial slice, so cutting across that axis changes nothing else)."""
-        from .anatomy.body import axial_slab, c_order, coarsen, ct_body, fill_axial
-        from .anatomy.grid import box_affine
+        from ..anatomy.body import axial_slab, c_order, coarsen, ct_body, fill_axial
+        from ..anatomy.grid import box_affine
 
         if self.ct is not None:
             threshold = BODY_HU if self.threshold is None else self.threshold

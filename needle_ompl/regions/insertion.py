@@ -1,5 +1,5 @@
 """Where a plan may start: an insertion point, or a patch of the body surface (or anywhere on
-the skin: :mod:`needle_ompl.skin`, the same interface).
+the skin: :mod:`needle_ompl.regions.skin`, the same interface).
 
 - **Point** (``radius`` 0): the base must lie within ``tolerance`` of ``center``; with a
   ``direction`` and ``max_angle`` the needle's direction there must lie within that cone.
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import arc_points
+from ..geometry import arc_points
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,7 +110,7 @@ class InsertionRegion:
 
 
 def region_of(scene):
-    """A scene's insertion region: its skin (:class:`needle_ompl.skin.SkinRegion`), else its
+    """A scene's insertion region: its skin (:class:`needle_ompl.regions.skin.SkinRegion`), else its
     point or patch."""
     return scene.skin if scene.skin is not None else InsertionRegion.of(scene)
 
