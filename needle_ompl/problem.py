@@ -24,7 +24,6 @@ from ompl import base as ob
 from ompl import control as oc
 
 from . import force
-from .collision import SAFETY_MARGIN, CollisionWorld, world_for
 from .geometry import arc_apply, arc_to_point, frame_from_direction
 from .path import NeedlePath
 from .regions.insertion import region_of
@@ -42,6 +41,7 @@ from .space import (
     write_state,
 )
 from .tissue_field import field_for
+from .world.collision import SAFETY_MARGIN, CollisionWorld, world_for
 
 OBJECTIVES = ("force", "length")
 FREE_START_DIRECTIONS = 64

@@ -45,12 +45,12 @@ from .anatomy import markups_points
 from .anatomy.body_field import open_body
 from .anatomy.crop import Reach
 from .anatomy.tissue import check_tissue  # importing it also registers ``type: segmentation``
-from .collision import SAFETY_MARGIN
 from .errors import InputError
-from .obstacles import Obstacle, parse_obstacle
 from .params import ForceParams
 from .regions.skin import SkinRegion, build_region, parse_spec
 from .validate import mapping, no_unknown_keys, number, read_text, require, vector
+from .world.collision import SAFETY_MARGIN
+from .world.obstacles import Obstacle, parse_obstacle
 
 SCENE_FORMAT = "needle-ompl/scene"
 REACH_SLACK = 1.0

@@ -32,10 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from needle_ompl import force
-from needle_ompl.collision import CHECK_SPACING
 from needle_ompl.geometry import arc_apply
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
+from needle_ompl.world.collision import CHECK_SPACING
 
 from .blas import one_thread
 from .refine_chain import BAND_EPS, Band, ChainProgram, bands_for, both_band, types_matter

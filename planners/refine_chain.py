@@ -34,13 +34,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from needle_ompl.collision import SAFETY_MARGIN
 from needle_ompl.force import segment_types
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION
 from needle_ompl.path import NeedlePath
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.regions.skin import INSIDE_SLACK
+from needle_ompl.world.collision import SAFETY_MARGIN
 
 from .refine_kernels import arc_to_point_raw, arcs_to_point, chain_ends, chain_samples, program_rows
 

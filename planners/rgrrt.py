@@ -37,11 +37,11 @@ import numpy as np
 from ompl import base as ob
 from ompl import util as ou
 
-from needle_ompl.collision import CHECK_SPACING
 from needle_ompl.force import UNSTARTED, edge_step
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.space import Tracks
+from needle_ompl.world.collision import CHECK_SPACING
 
 from .rgrrt_tree import Tree, backward_arc, nearest_reachable
 

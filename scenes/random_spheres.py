@@ -33,12 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from needle_ompl.collision import CHECK_SPACING
 from needle_ompl.errors import InputError
 from needle_ompl.geometry import arc_apply, arc_points
-from needle_ompl.obstacles import Sphere
 from needle_ompl.params import DEFAULT_PRESET, PRESETS
 from needle_ompl.scene import Needle, Scene, check_feasible
+from needle_ompl.world.collision import CHECK_SPACING
+from needle_ompl.world.obstacles import Sphere
 
 TRIVIAL_ARC = (0.005, 0.6)
 """(kappa, bend angle) of the trivial single-arc solution from the insertion site."""

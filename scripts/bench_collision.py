@@ -27,10 +27,10 @@ from needle_ompl.anatomy.distance_field import DistanceFieldWorld
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.mesh_world import MeshWorld
 from needle_ompl.anatomy.obstacle import REPRESENTATIONS, SegmentationObstacle
-from needle_ompl.collision import CollisionWorld, SphereWorld, world_for
 from needle_ompl.driver import planning
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.scenes.random_spheres import WORKSPACE_HIGH, WORKSPACE_LOW, random_spheres_scene
+from needle_ompl.world.collision import CollisionWorld, SphereWorld, world_for
 
 ROOT = Path(__file__).resolve().parents[1]
 PHANTOM = ROOT / "scenes" / "lung_phantom" / "scene.yaml"

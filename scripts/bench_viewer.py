@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from needle_ompl import scene as scene_mod
-from needle_ompl.obstacles import Sphere
 from needle_ompl.path import read_json
 from needle_ompl.viz import browser
+from needle_ompl.world.obstacles import Sphere
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "scenes" / "default.yaml"

@@ -16,12 +16,12 @@ from needle_ompl.anatomy import field_cache
 from needle_ompl.anatomy.closest import RANGE, structure_distances
 from needle_ompl.anatomy.label_map import write_nifti
 from needle_ompl.anatomy.obstacle import SegmentationObstacle
-from needle_ompl.closest import closest_approaches, describe
 from needle_ompl.driver import planning
 from needle_ompl.export.centreline import read as read_export
 from needle_ompl.path import from_dict, load
 from needle_ompl.scene import load as load_scene
 from needle_ompl.scenes.random_spheres import random_spheres_scene
+from needle_ompl.world.closest import closest_approaches, describe
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 

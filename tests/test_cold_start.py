@@ -19,7 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBE = """
 import json, sys
 from ompl import base as ob
-from needle_ompl import collision, plugins, scene as scene_mod
+from needle_ompl import plugins, scene as scene_mod
+from needle_ompl.world import collision
 from needle_ompl.anatomy import distance_field
 from needle_ompl.planners import rgrrt_tree
 from needle_ompl.planners.bottleneck import BottleneckPlanner

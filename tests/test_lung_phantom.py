@@ -11,9 +11,9 @@ import yaml
 from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy import label_map as seg
 from needle_ompl.anatomy.tissue import tissue_lookup
-from needle_ompl.collision import world_for
 from needle_ompl.driver import planning
 from needle_ompl.scenes import lung_phantom as lp
+from needle_ompl.world.collision import world_for
 
 SHIPPED = Path(__file__).resolve().parents[1] / "scenes" / "lung_phantom"
 SHIPPED_SEED = 1

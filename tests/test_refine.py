@@ -18,7 +18,6 @@ from scipy.integrate import solve_ivp
 from needle_ompl import force
 from needle_ompl.driver import planning
 from needle_ompl.geometry import arc_apply, arc_to_point
-from needle_ompl.obstacles import Sphere
 from needle_ompl.params import PRESETS
 from needle_ompl.path import NeedlePath
 from needle_ompl.planners.refine import plan_cost, plan_valid, refine
@@ -26,6 +25,7 @@ from needle_ompl.planners.refine_rounds import refine_for
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.scene import Needle, Scene
 from needle_ompl.scenes.random_spheres import random_spheres_scene
+from needle_ompl.world.obstacles import Sphere
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 

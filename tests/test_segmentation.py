@@ -19,10 +19,10 @@ from needle_ompl.anatomy.mesh_world import MeshWorld
 from needle_ompl.anatomy.obstacle import SegmentationObstacle
 from needle_ompl.anatomy.surface import surface_mesh
 from needle_ompl.anatomy.tissue import tissue_lookup
-from needle_ompl.collision import SphereWorld, world_for
 from needle_ompl.driver import planning
 from needle_ompl.errors import InputError
 from needle_ompl.geometry import arc_points, frame_from_direction
+from needle_ompl.world.collision import SphereWorld, world_for
 
 SPACING = np.array([1.0, 0.8, 1.5])
 SHAPE = (70, 150, 50)

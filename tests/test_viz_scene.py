@@ -11,8 +11,8 @@ import pytest
 from needle_ompl import scene as scene_mod
 from needle_ompl.driver import planning
 from needle_ompl.errors import InputError
-from needle_ompl.obstacles import Sphere
 from needle_ompl.viz import colours, meshcat_obstacles, meshcat_scene, page, shapes, static
+from needle_ompl.world.obstacles import Sphere
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "scenes" / "default.yaml"

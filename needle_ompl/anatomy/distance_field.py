@@ -35,7 +35,7 @@ import os
 import numba
 import numpy as np
 
-from ..collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld, arc_point
+from ..world.collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld, arc_point
 
 
 def signed_distance(mask: np.ndarray, spacing: np.ndarray) -> np.ndarray:

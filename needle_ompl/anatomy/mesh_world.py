@@ -21,8 +21,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld
 from ..geometry import arc_points
+from ..world.collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld
 
 PIECE = 2.5
 """Largest arc length (mm) of one capsule of the swept tube."""

@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from ..collision import CollisionWorld, WorldObstacle
 from ..errors import InputError
-from ..obstacles import Obstacle, register_obstacle_type
+from ..world.collision import CollisionWorld, WorldObstacle
+from ..world.obstacles import Obstacle, register_obstacle_type
 from .catalogue import open_segmentation
 from .crop import Reach
 from .distance_field import DistanceFieldWorld, max_differences, signed_distance

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..obstacles import Obstacle
 from ..validate import mapping, no_unknown_keys, number, require
+from ..world.obstacles import Obstacle
 from .grid import voxel_lookup
 from .obstacle import SegmentationObstacle, label_list
 

@@ -160,7 +160,7 @@ def _threads(args: argparse.Namespace) -> int:
 
 def _report(scene, result, plan, args: argparse.Namespace, load_time: float, rank: int | None) -> None:
     """The summary line of one plan (``rank`` among alternatives)."""
-    from ..closest import describe
+    from ..world.closest import describe
 
     iters = result.stats.get("iterations")
     extra = f", {iters} iterations" if iters is not None else ""

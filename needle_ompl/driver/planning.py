@@ -13,7 +13,7 @@ null when not refined; ``source``: ``search``, ``polish`` (a round between slice
 ``polisher`` (:mod:`needle_ompl.driver.polisher`)), ``needle``, ``force_model``,
 ``scene``, ``stats`` (with several processes each one's under ``trees``) and ``closest``
 (the closest approach of the centreline to every obstacle, nearest first: ``obstacle``,
-``distance`` mm, ``depth`` mm from the insertion point, ``point``; :mod:`needle_ompl.closest`);
+``distance`` mm, ``depth`` mm from the insertion point, ``point``; :mod:`needle_ompl.world.closest`);
 optionally ``tree`` (RG-RRT's search tree, tree 0's with several, as [[x0, y0, z0], [x1, y1,
 z1]] node-to-parent chords, mm).
 """
@@ -32,11 +32,11 @@ from ompl import base as ob
 from ompl import util as ou
 
 from .. import force, plugins
-from ..closest import closest_approaches
 from ..path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
 from ..problem import NeedleProblem
 from ..regions.insertion import region_of
 from ..scene import Scene
+from ..world.closest import closest_approaches
 
 POINT_SPACING = 0.5
 

@@ -31,11 +31,11 @@ import time
 
 import numpy as np
 
-from ..collision import CHECK_SPACING
 from ..force import UNSTARTED
 from ..path import NeedlePath
 from ..planners.rgrrt_tree import Tree, backward_arc, nearest_reachable
 from ..problem import NeedleProblem
+from ..world.collision import CHECK_SPACING
 from .arcs import Arc, arc_apply, bend_direction, same_angle
 from .connect import PrefixEnvelope, connections, with_prefix
 from .sensing import trace

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .validate import mapping, no_unknown_keys, number, require, vector
+from ..errors import InputError
+from ..validate import mapping, no_unknown_keys, number, require, vector
 
 
 class Obstacle(ABC):

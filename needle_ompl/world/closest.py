@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from .anatomy.closest import RANGE, structure_distances
-from .anatomy.obstacle import SegmentationObstacle
+from ..anatomy.closest import RANGE, structure_distances
+from ..anatomy.obstacle import SegmentationObstacle
+from ..path import Centreline, NeedlePath
 from .obstacles import Obstacle
-from .path import Centreline, NeedlePath
 
 SPACING = 0.5
 """mm between the first samples of the centreline."""

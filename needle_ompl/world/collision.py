@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from .geometry import arc_points
+from ..geometry import arc_points
 from .obstacles import Obstacle, Sphere
 
 SAFETY_MARGIN = 0.02
