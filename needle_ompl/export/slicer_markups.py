@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..naming import unique_names
+from ..viz.naming import unique_names
 from .centreline import PlanCentreline
 from .frames import from_world
 

@@ -15,11 +15,11 @@ import meshcat.transformations as tf
 import numpy as np
 
 from ..anatomy.obstacle import SegmentationObstacle
-from ..naming import unique_names
 from .anatomy_colours import structure_colours
 from .colours import Swatch, hex_colour
 from .image_planes import Plane, plane_png
 from .metres import MM
+from .naming import unique_names
 
 DISPLAY_VOXEL = 3.0
 """mm: segmentation surfaces are drawn by marching cubes every ~this many mm (>= 1 voxel)."""
