@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     pairs = [(read_plan(p), p) for p in args.plans]
     sim_scene = None
     if args.simulation is not None:
-        from ..simulation.viewing import simulation_plans
+        from ..studies.simulation_views import simulation_plans
 
         more, sim_scene = simulation_plans(Path(args.simulation), args.scene_index, args.show_runs or [0])
         pairs += more
