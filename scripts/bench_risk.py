@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from needle_ompl import params as params_mod  # noqa: E402
 from needle_ompl.simulation.risk import cvar  # noqa: E402
-from needle_ompl.simulation.study import load_simulation  # noqa: E402
+from needle_ompl.studies.simulations import load_simulation  # noqa: E402
 from needle_ompl.viz.simulation_figures import distribution_figure  # noqa: E402
 
 NOISE = ["--kappa-sd", "0.15", "--kappa-noise", "0.1", "--phi-sd", "0.05", "--sensor-sd", "0.3"]

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from needle_ompl.simulation.risk import cvar  # noqa: E402
-from needle_ompl.simulation.study import load_simulation, plan_file, scene_of  # noqa: E402
+from needle_ompl.studies.simulations import load_simulation, plan_file, scene_of  # noqa: E402
 from needle_ompl.viz.simulation_figures import distribution_figure, paths_figure  # noqa: E402
 
 CONFIGS = (("force", "closed"), ("force", "open"), ("length", "closed"), ("length", "open"))

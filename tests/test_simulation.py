@@ -30,7 +30,7 @@ from needle_ompl.simulation.replanner import CONE, Prefix, Replanner
 from needle_ompl.simulation.risk import cvar
 from needle_ompl.simulation.run import Loop, _Insertion, simulate
 from needle_ompl.simulation.sensing import fit_factor, fit_tip, kabsch, read_sensor, trace
-from needle_ompl.simulation.study import summarise
+from needle_ompl.studies.simulations import summarise
 
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 NOISY = Uncertainty(kappa_sd=0.15, sensor_sd=0.3)

@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def simulation_from_args(args: argparse.Namespace):
-    from ..simulation.study import SPHERES, Simulation
+    from ..studies.simulations import SPHERES, Simulation
     from .experiment_cmd import default_lung_scene
 
     scene = {"lung": default_lung_scene()}.get(args.scene, args.scene)
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..path import read_json
-    from ..simulation.study import load_simulation, plan_file, run_simulation, scene_of
+    from ..studies.simulations import load_simulation, plan_file, run_simulation, scene_of
     from ..viz.simulation_figures import paths_figure
 
     if args.workers is not None and args.workers < 1:

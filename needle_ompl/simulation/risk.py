@@ -5,7 +5,7 @@ K executions of the plan (:func:`.run.simulate`, open or closed loop) on its sce
 seed SeedSequence([seed, 0, r]), exactly the seeds of ``simulate SCENE --plan PLAN --seed seed``
 (scene 0), so both give the same executions. Over the K executed peaks (the bottleneck f_perp of
 each executed shaft, :func:`.outcome.outcome`): median, q90, CVaR_alpha (the mean of the worst
-ceil((1 - alpha) K), :func:`.study.cvar`) with a percentile bootstrap interval (``BOOTSTRAP``
+ceil((1 - alpha) K), :func:`cvar`) with a percentile bootstrap interval (``BOOTSTRAP``
 resamples, 95 %), P(damage) = the mean of P(damage | peak) (the log-normal CDF when the force
 model has ``f_shear_log_sd``, else the share of runs whose peak passes ``f_shear``), P(contact)
 and the target error's median and q90.

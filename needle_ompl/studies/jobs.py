@@ -1,7 +1,7 @@
 """Long runs of many independent jobs: an append-only record file, local workers or Dask.
 
 Used by the planner studies (:mod:`needle_ompl.studies.experiments`) and the closed-loop simulations
-(:mod:`needle_ompl.simulation.study`). The parent process alone writes the record file, one
+(:mod:`needle_ompl.studies.simulations`). The parent process alone writes the record file, one
 JSON line per finished job, written whole and fsync'ed, so an interrupt (Ctrl-C, kill) loses no
 finished job; a torn last line is cut off on resume and the job it held is redone.
 """

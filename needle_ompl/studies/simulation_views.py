@@ -13,11 +13,11 @@ from typing import Any
 
 from ..errors import InputError
 from ..path import FORMAT_VERSION, PLAN_FORMAT, read_json
-from ..simulation.study import load_simulation, plan_file, scene_of
+from .simulations import load_simulation, plan_file, scene_of
 
 
 def executed_plan(record: dict[str, Any], plan: dict[str, Any]) -> dict[str, Any]:
-    """A plan-file dict of an executed run (record of :func:`needle_ompl.simulation.study.run_job`)."""
+    """A plan-file dict of an executed run (record of :func:`.simulations.run_job`)."""
     return {"format": PLAN_FORMAT, "version": FORMAT_VERSION, "solved": True,
             "objective": f"executed run {record['run']}", "start": record["start"],
             "segments": record["segments"], "points": record["points"],

@@ -31,8 +31,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..path import write_json_atomic
-from ..studies.jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
-from .risk import cvar
+from ..simulation.risk import cvar
+from .jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
 
 SIMULATION = "simulation.json"
 RESULTS = "results.jsonl"
@@ -44,7 +44,8 @@ SUMMARY_FORMAT = "needle-ompl/simulation-summary"
 SPHERES = "spheres"
 """The scene name of the random sphere generator."""
 CORRECTIONS = ("tree", "local")
-"""How the closed loop corrects (:class:`.run.Loop`): the replanner's tree, or locally first."""
+"""How the closed loop corrects (:class:`needle_ompl.simulation.run.Loop`): the replanner's tree, or
+locally first."""
 
 
 @dataclass(frozen=True)
@@ -72,12 +73,12 @@ class Simulation:
         return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
 
     def uncertainty(self):
-        from .needle import Uncertainty
+        from ..simulation.needle import Uncertainty
 
         return Uncertainty(self.kappa_sd, self.kappa_noise, self.phi_sd, self.sensor_sd)
 
     def loop(self):
-        from .run import Loop
+        from ..simulation.run import Loop
 
         return Loop(self.replan_every, self.replan_time, self.open_loop,
                     self.correction == "local" or self.cost == "risk")
@@ -129,7 +130,7 @@ def check_plan(sim: Simulation) -> None:
 
 def scene_of(sim: Simulation, index: int):
     """Scene ``index`` of the simulation."""
-    from ..studies.experiments import scene_at
+    from .experiments import scene_at
 
     return scene_at(None if sim.scene == SPHERES else sim.scene, sim.seed, index, sim.protocol)
 
@@ -161,7 +162,7 @@ def make_plans(sim: Simulation, folder: Path) -> None:
             from_dict(body, sim.plan, scene.needle.kappa_max)  # a malformed plan fails here, naming its field
         else:
             if sim.cost == "risk":
-                from .risk_plan import plan_for_risk
+                from ..simulation.risk_plan import plan_for_risk
 
                 result = plan_for_risk(scene, "rgrrt", sim.time, sim.seed + i, u=sim.uncertainty())
             else:
@@ -186,8 +187,8 @@ def run_seed(sim: Simulation, index: int, run: int) -> int:
 
 def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any]:
     """Execute run ``run`` of scene ``index`` and return its record (runs in a worker)."""
-    from .outcome import outcome
-    from .run import simulate
+    from ..simulation.outcome import outcome
+    from ..simulation.run import simulate
 
     scene = scene_of(sim, index)
     path, planned_cost = _plan(str(plan_file(Path(folder), index)), scene.needle.kappa_max)
@@ -227,8 +228,8 @@ def _worker_init() -> None:
     from ..driver.planning import plan
     from ..problem import NeedleProblem
     from ..scenes.random_spheres import random_spheres_scene
-    from .needle import Uncertainty
-    from .run import Loop, simulate
+    from ..simulation.needle import Uncertainty
+    from ..simulation.run import Loop, simulate
 
     quiet_worker()
     scene = random_spheres_scene(0)
@@ -302,7 +303,7 @@ def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, worke
 
 
 def summarise(records: list[dict[str, Any]], total: int) -> dict[str, Any]:
-    """The summary of a simulation's records (module docstring of :mod:`.study`)."""
+    """The summary of a simulation's records (module docstring of :mod:`.simulations`)."""
     done = [r for r in records if r.get("planned")]
     out: dict[str, Any] = {"format": SUMMARY_FORMAT, "version": 1, "runs": len(done),
                            "unplanned": len(records) - len(done), "complete": len(records) == total}
