@@ -25,7 +25,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -34,7 +33,7 @@ from typing import Any
 
 from ..errors import InputError
 from . import jobs
-from .jobs import Progress, ResultsFile, run_dask, run_local
+from .jobs import ResultsFile
 
 OBJECTIVES = ("force", "length")
 RESULTS = "results.jsonl"
@@ -196,29 +195,13 @@ def load_study(folder: Path) -> tuple[Study, list[dict[str, Any]]]:
 def run_study(study: Study, folder: Path, *, resume: bool = False, workers: int | None = None,
               scheduler: str | None = None, progress: bool = True,
               on_record: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-    """Run every job not yet in the results file; return all records (old and new).
+    """Run every job not yet in the results file (:func:`needle_ompl.studies.jobs.run_jobs`);
+    return all records (old and new).
 
     KeyboardInterrupt propagates after the workers are stopped; finished runs stay recorded.
     """
-    jobs = prepare(study, folder, resume)
+    todo = prepare(study, folder, resume)
     results = study_results(folder)
-    total = len(study.jobs())
-    bar = Progress(total, total - len(jobs), _describe) if progress else None
-    if scheduler:
-        stream = run_dask(_remote_job, [(asdict(study), i, obj) for i, obj in jobs], scheduler)
-    else:
-        stream = run_local(run_job, [(study, i, obj) for i, obj in jobs], workers or os.cpu_count() or 1,
-                           _worker_init)
-    try:
-        for record in stream:
-            if record.get("interrupted"):
-                continue
-            results.append(record)
-            if bar is not None:
-                bar.update(record)
-            if on_record is not None:
-                on_record(record)
-    finally:
-        if bar is not None:
-            bar.close()
+    jobs.run_jobs(results, study, todo, len(study.jobs()), run_job, _remote_job, _describe, workers=workers,
+                  scheduler=scheduler, initializer=_worker_init, progress=progress, on_record=on_record)
     return results.read()

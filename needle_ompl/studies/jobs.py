@@ -1,9 +1,10 @@
 """Long runs of many independent jobs: an append-only record file, local workers or Dask.
 
 Used by the planner studies (:mod:`needle_ompl.studies.experiments`) and the closed-loop simulations
-(:mod:`needle_ompl.studies.simulations`). The parent process alone writes the record file, one
-JSON line per finished job, written whole and fsync'ed, so an interrupt (Ctrl-C, kill) loses no
-finished job; a torn last line is cut off on resume and the job it held is redone.
+(:mod:`needle_ompl.studies.simulations`), both through :func:`run_jobs`. The parent process alone
+writes the record file, one JSON line per finished job, written whole and fsync'ed, so an
+interrupt (Ctrl-C, kill) loses no finished job; a torn last line is cut off on resume and the
+job it held is redone.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -170,3 +172,37 @@ def run_dask(fn: Callable[..., dict[str, Any]], jobs: Sequence[Job], address: st
     finally:
         client.cancel(futures)
         client.close()
+
+
+def run_jobs(results: ResultsFile, definition: Any, jobs: Sequence[Job], total: int,
+             run: Callable[..., dict[str, Any]], remote: Callable[..., dict[str, Any]],
+             describe: Callable[[dict[str, Any]], str], *, workers: int | None = None,
+             scheduler: str | None = None, initializer: Callable[[], None] | None = None,
+             progress: bool = True, on_record: Callable[[dict[str, Any]], None] | None = None) -> None:
+    """Every job of a run of ``total`` jobs: ``run(definition, *job)`` in ``workers`` local
+    processes (default one per core, each set up by ``initializer``), or with ``scheduler``
+    ``remote(asdict(definition), *job)`` on that Dask cluster (the definition, a dataclass, as
+    plain data). Each record as it comes, unless it says ``interrupted``, is appended to
+    ``results``, then shown by a :class:`Progress` (with ``progress``; ``describe`` says what it
+    gave), then passed to ``on_record``.
+
+    KeyboardInterrupt propagates after the workers are stopped; finished jobs stay recorded.
+    """
+    bar = Progress(total, total - len(jobs), describe) if progress else None
+    if scheduler:
+        stream = run_dask(remote, [(asdict(definition), *job) for job in jobs], scheduler)
+    else:
+        stream = run_local(run, [(definition, *job) for job in jobs], workers or os.cpu_count() or 1,
+                           initializer)
+    try:
+        for record in stream:
+            if record.get("interrupted"):
+                continue
+            results.append(record)
+            if bar is not None:
+                bar.update(record)
+            if on_record is not None:
+                on_record(record)
+    finally:
+        if bar is not None:
+            bar.close()

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..path import write_json_atomic
 from ..simulation.risk import cvar
-from .jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
+from .jobs import ResultsFile, open_folder, quiet_worker, run_jobs
 
 SIMULATION = "simulation.json"
 RESULTS = "results.jsonl"
@@ -274,27 +274,16 @@ def _describe(rec: dict[str, Any]) -> str:
 
 def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, workers: int | None = None,
                    scheduler: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run every missing job, then write and return the summary. KeyboardInterrupt propagates
-    after the workers stop; finished runs stay recorded and summarised."""
-    import os
-
+    """Run every missing job (:func:`needle_ompl.studies.jobs.run_jobs`), then write and return
+    the summary. KeyboardInterrupt propagates after the workers stop; finished runs stay recorded
+    and summarised."""
     jobs = prepare(sim, folder, resume)
     results = results_file(folder)
     total = len(sim.jobs())
-    bar = Progress(total, total - len(jobs), _describe) if progress else None
-    if scheduler:
-        stream = run_dask(_remote_job, [(asdict(sim), str(folder), i, r) for i, r in jobs], scheduler)
-    else:
-        stream = run_local(run_job, [(sim, str(folder), i, r) for i, r in jobs],
-                           workers or os.cpu_count() or 1, _worker_init)
     try:
-        for rec in stream:
-            results.append(rec)
-            if bar is not None:
-                bar.update(rec)
+        run_jobs(results, sim, [(str(folder), i, r) for i, r in jobs], total, run_job, _remote_job, _describe,
+                 workers=workers, scheduler=scheduler, initializer=_worker_init, progress=progress)
     finally:
-        if bar is not None:
-            bar.close()
         records = results.read()
         summary = summarise(records, total)
         summary["simulation"] = sim.to_dict()
