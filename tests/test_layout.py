@@ -137,11 +137,60 @@ def test_every_subpackage_on_disk_is_in_the_package_list():
 
 
 def test_the_top_of_the_package_holds_the_model_and_the_ompl_problem():
+    """Everything else lives in a sub-system's subpackage; a new top-level module is a choice
+    made here, not a file that lands there."""
     top = {f.stem for f in (ROOT / PACKAGE).glob("*.py")} - {"__init__"}
-    sub_systems = {"fitting", "gelbench", "rundata", "ranking", "jobs", "experiments", "benchmark",
-                   "study_analysis"}
-    assert not top & sub_systems
-    assert {"force", "params", "path", "geometry", "space", "problem"} <= top
+    assert top == {"force", "params", "path", "geometry", "space", "errors", "validate",
+                   "scene", "tissue_field", "plugins", "problem", "cli"}
+
+
+LAYERS: dict[str, int] = {
+    # the model: needle, force, arcs, the control space
+    **dict.fromkeys(("", "errors", "validate", "params", "force", "geometry", "path", "space"), 0),
+    # the world, the scene in it and the OMPL problem on both
+    **dict.fromkeys(("anatomy", "world", "regions", "scenes", "scene", "tissue_field", "plugins",
+                     "problem"), 1),
+    **dict.fromkeys(("planners", "costs", "driver"), 2),  # planning
+    "simulation": 3,  # execution
+    **dict.fromkeys(("studies", "fitting"), 4),
+    **dict.fromkeys(("viz", "export", "commands", "cli"), 5),  # viewers, files, the command line
+}
+"""DESIGN.md's arrows, model <- world <- planning <- execution <- studies, with viz, export and
+the commands on top: a module may import its own layer and the ones below, never one above.
+Keyed by subpackage of ``needle_ompl`` (every module in it) or top-level module."""
+
+UPWARD_KNOWN = {("needle_ompl.simulation.risk", "needle_ompl.studies.jobs")}
+"""Arrows up that exist (each to be removed, and then from here): risk's forked workers start
+with the job runner's ``quiet_worker``."""
+
+
+def layer_of(module: str) -> int:
+    return LAYERS[module.split(".")[1] if "." in module else ""]
+
+
+def test_every_subpackage_and_top_module_has_a_layer():
+    mods = modules(package_dirs(ROOT))
+    assert {m.split(".")[1] if "." in m else "" for m in mods} == set(LAYERS)
+
+
+def test_no_module_imports_one_of_a_higher_layer():
+    graph = import_graph(modules(package_dirs(ROOT)), PACKAGE)
+    upward = {(a, b) for a, targets in graph.items() for b in targets if layer_of(b) > layer_of(a)}
+    assert upward == UPWARD_KNOWN
+
+
+def test_the_layer_check_sees_an_arrow_up(tmp_path):
+    pkg = tmp_path / PACKAGE
+    for sub in ("world", "driver"):
+        (pkg / sub).mkdir(parents=True)
+        (pkg / sub / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "world" / "collision.py").write_text("def f():\n    from ..driver.planning import plan\n")
+    (pkg / "driver" / "planning.py").write_text("from ..world.collision import f\n")
+    graph = import_graph(modules({PACKAGE: pkg, f"{PACKAGE}.world": pkg / "world",
+                                  f"{PACKAGE}.driver": pkg / "driver"}), PACKAGE)
+    upward = {(a, b) for a, targets in graph.items() for b in targets if layer_of(b) > layer_of(a)}
+    assert upward == {(f"{PACKAGE}.world.collision", f"{PACKAGE}.driver.planning")}
 
 
 def test_nothing_a_build_makes_is_under_version_control():
