@@ -31,8 +31,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..path import write_json_atomic
-from ..studies.jobs import Progress, ResultsFile, open_folder, quiet_worker, run_dask, run_local
-from .risk import cvar
+from ..simulation.risk import cvar
+from .jobs import ResultsFile, open_folder, quiet_worker, run_jobs
 
 SIMULATION = "simulation.json"
 RESULTS = "results.jsonl"
@@ -44,7 +44,8 @@ SUMMARY_FORMAT = "needle-ompl/simulation-summary"
 SPHERES = "spheres"
 """The scene name of the random sphere generator."""
 CORRECTIONS = ("tree", "local")
-"""How the closed loop corrects (:class:`.run.Loop`): the replanner's tree, or locally first."""
+"""How the closed loop corrects (:class:`needle_ompl.simulation.run.Loop`): the replanner's tree, or
+locally first."""
 
 
 @dataclass(frozen=True)
@@ -72,12 +73,12 @@ class Simulation:
         return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
 
     def uncertainty(self):
-        from .needle import Uncertainty
+        from ..simulation.needle import Uncertainty
 
         return Uncertainty(self.kappa_sd, self.kappa_noise, self.phi_sd, self.sensor_sd)
 
     def loop(self):
-        from .run import Loop
+        from ..simulation.run import Loop
 
         return Loop(self.replan_every, self.replan_time, self.open_loop,
                     self.correction == "local" or self.cost == "risk")
@@ -129,7 +130,7 @@ def check_plan(sim: Simulation) -> None:
 
 def scene_of(sim: Simulation, index: int):
     """Scene ``index`` of the simulation."""
-    from ..studies.experiments import scene_at
+    from .experiments import scene_at
 
     return scene_at(None if sim.scene == SPHERES else sim.scene, sim.seed, index, sim.protocol)
 
@@ -147,8 +148,8 @@ def plan_file(folder: Path, index: int) -> Path:
 
 def make_plans(sim: Simulation, folder: Path) -> None:
     """The initial plan of every scene not yet planned (the parent's work, before the runs)."""
+    from ..driver.planning import plan, plan_to_dict
     from ..path import from_dict, read_json
-    from ..planning import plan, plan_to_dict
 
     (folder / PLANS).mkdir(exist_ok=True)
     for i in range(sim.envs):
@@ -161,7 +162,7 @@ def make_plans(sim: Simulation, folder: Path) -> None:
             from_dict(body, sim.plan, scene.needle.kappa_max)  # a malformed plan fails here, naming its field
         else:
             if sim.cost == "risk":
-                from .risk_plan import plan_for_risk
+                from ..simulation.risk_plan import plan_for_risk
 
                 result = plan_for_risk(scene, "rgrrt", sim.time, sim.seed + i, u=sim.uncertainty())
             else:
@@ -186,8 +187,8 @@ def run_seed(sim: Simulation, index: int, run: int) -> int:
 
 def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any]:
     """Execute run ``run`` of scene ``index`` and return its record (runs in a worker)."""
-    from .outcome import outcome
-    from .run import simulate
+    from ..simulation.outcome import outcome
+    from ..simulation.run import simulate
 
     scene = scene_of(sim, index)
     path, planned_cost = _plan(str(plan_file(Path(folder), index)), scene.needle.kappa_max)
@@ -224,11 +225,11 @@ def _remote_job(sim_dict: dict[str, Any], folder: str, index: int, run: int) -> 
 def _worker_init() -> None:
     """A quiet worker (:func:`needle_ompl.studies.jobs.quiet_worker`) with the compiled kernels loaded
     by simulating once."""
-    from ..planning import plan
+    from ..driver.planning import plan
     from ..problem import NeedleProblem
     from ..scenes.random_spheres import random_spheres_scene
-    from .needle import Uncertainty
-    from .run import Loop, simulate
+    from ..simulation.needle import Uncertainty
+    from ..simulation.run import Loop, simulate
 
     quiet_worker()
     scene = random_spheres_scene(0)
@@ -273,27 +274,16 @@ def _describe(rec: dict[str, Any]) -> str:
 
 def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, workers: int | None = None,
                    scheduler: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run every missing job, then write and return the summary. KeyboardInterrupt propagates
-    after the workers stop; finished runs stay recorded and summarised."""
-    import os
-
+    """Run every missing job (:func:`needle_ompl.studies.jobs.run_jobs`), then write and return
+    the summary. KeyboardInterrupt propagates after the workers stop; finished runs stay recorded
+    and summarised."""
     jobs = prepare(sim, folder, resume)
     results = results_file(folder)
     total = len(sim.jobs())
-    bar = Progress(total, total - len(jobs), _describe) if progress else None
-    if scheduler:
-        stream = run_dask(_remote_job, [(asdict(sim), str(folder), i, r) for i, r in jobs], scheduler)
-    else:
-        stream = run_local(run_job, [(sim, str(folder), i, r) for i, r in jobs],
-                           workers or os.cpu_count() or 1, _worker_init)
     try:
-        for rec in stream:
-            results.append(rec)
-            if bar is not None:
-                bar.update(rec)
+        run_jobs(results, sim, [(str(folder), i, r) for i, r in jobs], total, run_job, _remote_job, _describe,
+                 workers=workers, scheduler=scheduler, initializer=_worker_init, progress=progress)
     finally:
-        if bar is not None:
-            bar.close()
         records = results.read()
         summary = summarise(records, total)
         summary["simulation"] = sim.to_dict()
@@ -302,7 +292,7 @@ def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, worke
 
 
 def summarise(records: list[dict[str, Any]], total: int) -> dict[str, Any]:
-    """The summary of a simulation's records (module docstring of :mod:`.study`)."""
+    """The summary of a simulation's records (module docstring of :mod:`.simulations`)."""
     done = [r for r in records if r.get("planned")]
     out: dict[str, Any] = {"format": SUMMARY_FORMAT, "version": 1, "runs": len(done),
                            "unplanned": len(records) - len(done), "complete": len(records) == total}

@@ -1,6 +1,6 @@
 """Alternative plans through different parts of the skin (``plan --alternatives K``).
 
-Greedy exclusion: plan on the scene's admissible skin (:mod:`needle_ompl.skin`); exclude the
+Greedy exclusion: plan on the scene's admissible skin (:mod:`needle_ompl.regions.skin`); exclude the
 ball of radius ``spacing`` around that plan's entry point from the skin; plan again; and so
 on, K runs of the same budget and seed (or until a run finds nothing). Every entry point then
 lies at least ``spacing`` from every other (each later one lies outside the earlier balls).
@@ -14,9 +14,9 @@ import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import InputError
+from ..errors import InputError
+from ..scene import Scene
 from .planning import PlanResult
-from .scene import Scene
 
 DEFAULT_SPACING = 20.0
 """mm between the entry points of alternative plans."""
@@ -45,7 +45,7 @@ def alternatives(scene: Scene, count: int, spacing: float, plan_once: Callable[[
 
 
 def _cost(result: PlanResult) -> float:
-    from . import force
+    from .. import force
 
     p = result.path
     if result.objective == "length":
