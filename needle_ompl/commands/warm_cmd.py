@@ -42,7 +42,7 @@ def refinement() -> None:
 
 def search() -> None:
     """RG-RRT's search and the sphere world's checks, with either objective."""
-    from .. import planning
+    from ..driver import planning
     from ..scene import load
 
     scene = load(SPHERES)
@@ -52,7 +52,7 @@ def search() -> None:
 
 def closed_loop() -> None:
     """The closed loop's kernels: sensing, local correction, tree replanning, outcome."""
-    from .. import planning
+    from ..driver import planning
     from ..scene import load
     from ..simulation.needle import Uncertainty
     from ..simulation.outcome import outcome
