@@ -1,32 +1,25 @@
 """Bottleneck shaft-force objective: max-combine, identity 0.
 
 Every state carries its cost-to-come (the bottleneck f_perp of the partial path from the target
-back to that state, mN/mm), so stateCost reads it, motionCost is the larger of the two ends and
-costs combine with max. On a finished path this equals :func:`needle_ompl.force.bottleneck_cost`
+back to that state, mN/mm): an edge makes it max(c, the largest f_perp term the edge adds),
+and states combine with max. On a finished path this equals :func:`needle_ompl.force.bottleneck_cost`
 of the path (the backward two-track recursion is exact).
 """
 
 from __future__ import annotations
 
-from ompl import base as ob
+from needle_ompl import force
+from needle_ompl.objective import Edge, SearchObjective
 
-from needle_ompl.space import COST
 
-
-class MaxForceObjective(ob.OptimizationObjective):
+class MaxForceObjective(SearchObjective):
     """C(path) = max over states of the stored bottleneck force (mN/mm)."""
 
-    def __init__(self, si) -> None:
-        super().__init__(si)
+    combine = "max"
+    unit = "mN/mm"
 
-    def stateCost(self, s) -> ob.Cost:
-        return ob.Cost(s[1][COST])
+    def cost_after(self, edge: Edge) -> float:
+        return max(edge.cost, edge.edge_force)
 
-    def motionCost(self, s1, s2) -> ob.Cost:
-        return ob.Cost(max(s1[1][COST], s2[1][COST]))
-
-    def combineCosts(self, c1: ob.Cost, c2: ob.Cost) -> ob.Cost:
-        return ob.Cost(max(c1.value(), c2.value()))
-
-    def identityCost(self) -> ob.Cost:
-        return ob.Cost(0.0)
+    def path_cost(self, problem, path) -> float:
+        return force.bottleneck_cost(path.curvature, path.length, problem.params, path.tissue)

@@ -6,8 +6,9 @@ reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart),
 (mm), ``entry`` (where the needle enters: ``point``, ``normal`` the inward skin normal or the
 patch's / cone's axis, null without one, ``angle`` between the needle and it, rad),
 ``objective``, ``refine`` (whether every solution was refined), ``planner``, ``seed``,
-``time_budget``, ``epsilon``, ``trace`` (one entry per improved solution: ``time``,
-``max_force``, ``length``, ``c_max`` (null: none yet, or a polisher's round),
+``time_budget``, ``epsilon``, ``cost`` (the objective's cost of the plan, in its unit; null
+without one), ``trace`` (one entry per improved solution: ``time``, ``max_force``,
+``length``, ``cost`` (the objective's), ``c_max`` (null: none yet, or a polisher's round),
 ``refinement``: the objective's cost ``before`` and ``after`` refinement and its ``time``,
 null when not refined; ``source``: ``search``, ``polish`` (a round between slices) or
 ``polisher`` (:mod:`needle_ompl.polisher`)), ``needle``, ``force_model``,
@@ -35,7 +36,7 @@ from . import force, plugins
 from .closest import closest_approaches
 from .insertion import region_of
 from .path import FORMAT_VERSION, PLAN_FORMAT, NeedlePath
-from .problem import NeedleProblem
+from .problem import OBJECTIVES, NeedleProblem
 from .scene import Scene
 
 POINT_SPACING = 0.5
@@ -90,7 +91,9 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
     """Run the bottleneck driver around ``planner`` for ``time_budget`` seconds.
 
     With ``refine`` every solution is refined (:mod:`needle_ompl.planners.refine`) inside
-    the budget. ``threads`` > 1 runs that many processes sharing c_max
+    the budget; refinement knows the built-in objectives only, so a cost plugin
+    (:mod:`needle_ompl.objective`) plans without it (``refine`` False in the result) and
+    with the rgrrt planner only. ``threads`` > 1 runs that many processes sharing c_max
     (:mod:`needle_ompl.tree_pool`): RG-RRT trees (tree 0 has ``seed``, tree k a seed derived
     from it), and with ``refine`` the last of them a polisher instead
     (:mod:`needle_ompl.polisher`) while the trees search without polishing.
@@ -113,6 +116,11 @@ def plan(scene: Scene, objective: str = "force", planner: str = "rgrrt", time_bu
         raise ValueError(f"threads must be >= 1, got {threads}")
     if (threads > 1 or iterations is not None) and planner != "rgrrt":
         raise ValueError("threads and iterations need the rgrrt planner")
+    if objective not in OBJECTIVES:
+        if planner != "rgrrt":
+            raise ValueError(f"the cost plugin {objective!r} needs the rgrrt planner (OMPL's own "
+                             f"planners propagate the built-in costs {', '.join(OBJECTIVES)} only)")
+        refine = False
     if iterations is not None and threads > 1:
         iterations = -(-int(iterations) // SLICE_ITERATIONS) * SLICE_ITERATIONS
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
@@ -312,7 +320,8 @@ def plan_to_dict(result: PlanResult, closest: bool = True) -> dict[str, Any]:
         "time_budget": result.time_budget,
         "epsilon": result.epsilon,
         "interrupted": result.interrupted,
-        "trace": [{"time": e.time, "max_force": e.max_force, "length": e.length,
+        "cost": result.trace[-1].objective_cost if result.solved and result.trace else None,
+        "trace": [{"time": e.time, "max_force": e.max_force, "length": e.length, "cost": e.objective_cost,
                    "c_max": None if math.isinf(e.c_max) else e.c_max,
                    "refinement": None if e.sampled_cost is None else
                    {"before": e.sampled_cost, "after": e.objective_cost, "time": e.refine_time},

@@ -27,6 +27,7 @@ from . import force
 from .collision import SAFETY_MARGIN, CollisionWorld, world_for
 from .geometry import arc_apply, arc_to_point, frame_from_direction
 from .insertion import region_of
+from .objective import Edge, SearchObjective
 from .path import NeedlePath
 from .scene import Scene
 from .space import (
@@ -44,6 +45,8 @@ from .space import (
 from .tissue_field import field_for
 
 OBJECTIVES = ("force", "length")
+"""The built-in costs, which refinement and OMPL's own planners know; any other registered cost
+(``needle_ompl.costs``) is a plugin, planned by RG-RRT (:mod:`needle_ompl.objective`)."""
 FREE_START_DIRECTIONS = 64
 """OMPL start states for a target that may be reached from any direction."""
 
@@ -78,11 +81,10 @@ class NeedleProblem:
     """Everything a planner needs, numpy side and OMPL side."""
 
     def __init__(self, scene: Scene, objective: str = "force") -> None:
-        if objective not in OBJECTIVES:
-            raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
         self.scene = scene
         self.objective_name = objective
         self.length_cost = objective == "length"
+        self.builtin_objective = objective in OBJECTIVES
         self.params = scene.force_model
         self.world: CollisionWorld = world_for(scene.obstacles)
         self.tissue = field_for(scene)
@@ -112,7 +114,10 @@ class NeedleProblem:
             write_state(start, scene.target, R, Tracks())
             self.ss.addStartState(start)
         self.ss.setGoal(InsertionGoal(self.si, self))
-        self.ss.setOptimizationObjective(self.make_objective())
+        self.objective = self.make_objective()
+        """The cost (a :class:`~needle_ompl.objective.SearchObjective`): every edge's
+        cost-to-come comes from its ``cost_after``."""
+        self.ss.setOptimizationObjective(self.objective)
 
     def start_rotations(self) -> list[np.ndarray]:
         """Tip frames at the target that OMPL's planners start from: the target pose, or with
@@ -138,10 +143,17 @@ class NeedleProblem:
         self.connection(p, R, Tracks())
         self.edge_forces(-1.0, -1.0, 0.0, p, R, 0.0, 0.0, 1e-3)
 
-    def make_objective(self) -> ob.OptimizationObjective:
+    def make_objective(self) -> SearchObjective:
+        """The registered cost named ``objective_name`` (InputError: unknown, or not a
+        SearchObjective)."""
+        from .errors import InputError
         from .plugins import cost_class
 
-        return cost_class(self.objective_name)(self.si)
+        cls = cost_class(self.objective_name)
+        if not (isinstance(cls, type) and issubclass(cls, SearchObjective)):
+            raise InputError("--cost", "", f"cost plugin {self.objective_name!r} is not a "
+                             "needle_ompl.objective.SearchObjective subclass")
+        return cls(self.si)
 
     # -- numpy-side checks shared by every planner ------------------------------------------
 
@@ -157,11 +169,14 @@ class NeedleProblem:
         return force.edge_update((n_rot, n_norot, cost), kappa, length, self.params)
 
     def tracks_after(self, t: Tracks, p: np.ndarray, R: np.ndarray, kappa: float, phi: float,
-                     length: float) -> Tracks:
-        """Tracks after one more proximal segment from (p, R); cost per the objective."""
-        n_r, n_n, c = self.edge_forces(t.n_rot, t.n_norot, 0.0 if self.length_cost else t.cost, p, R,
-                                       kappa, phi, length)
-        return Tracks(n_r, n_n, t.depth + length if self.length_cost else c, t.depth + length)
+                     length: float, distal: tuple[float, float] | None = None) -> Tracks:
+        """Tracks after one more proximal segment from (p, R), its cost-to-come by the
+        objective's ``cost_after``; ``distal`` is the (kappa, phi) of the segment distal to it
+        (None: the target, or not known, as in OMPL's goal test, which only the built-in costs
+        use)."""
+        n_r, n_n, e = self.edge_forces(t.n_rot, t.n_norot, 0.0, p, R, kappa, phi, length)
+        cost = self.objective.cost_after(Edge(t.cost, e, kappa, phi, length, t.depth, distal, p, R))
+        return Tracks(n_r, n_n, cost, t.depth + length)
 
     def entry_arc(self, p: np.ndarray, R: np.ndarray) -> tuple[float, float, float] | None:
         """(kappa, phi, length) of the backward arc from (p, R) to the insertion region's aim."""
@@ -176,15 +191,17 @@ class NeedleProblem:
         return (self.region.arc_inside(p, R, kappa, phi, -length)
                 and self.world.arc_free(p, R, kappa, phi, -length, self.radius))
 
-    def connection(self, p: np.ndarray, R: np.ndarray, t: Tracks) -> Connection | None:
-        """The exact backward arc from (p, R) to the insertion region, if admissible and free."""
+    def connection(self, p: np.ndarray, R: np.ndarray, t: Tracks,
+                   distal: tuple[float, float] | None = None) -> Connection | None:
+        """The exact backward arc from (p, R) to the insertion region, if admissible and free
+        (``distal``: the segment before it, as for :meth:`tracks_after`)."""
         arc = self.entry_arc(p, R)
         if arc is None:
             return None
         kappa, phi, length = arc
         if t.depth + length > self.scene.needle.max_length:
             return None
-        after = self.tracks_after(t, p, R, kappa, phi, length)
+        after = self.tracks_after(t, p, R, kappa, phi, length, distal)
         if not after.cost <= self.threshold.value or not self.entry_ok(p, R, kappa, phi, length):
             return None
         return Connection(kappa, phi, length, after)
@@ -230,9 +247,11 @@ class NeedleProblem:
         t = Tracks()
         states = [(frames[-1][0], frames[-1][1], t)]
         controls = []
+        distal = None
         for i in range(path.n_segments - 1, -1, -1):
             k, phi, ell = float(path.curvature[i]), float(path.bend_angle[i]), float(path.length[i])
-            t = self.tracks_after(t, *frames[i + 1], k, phi, ell)
+            t = self.tracks_after(t, *frames[i + 1], k, phi, ell, distal)
+            distal = (k, phi)
             states.append((frames[i][0], frames[i][1], t))
             controls.append((k, phi, ell))
         return self.control_path(states, controls)
@@ -242,7 +261,9 @@ class NeedleProblem:
         p, R, t = read_state(path.getState(path.getStateCount() - 1))
         if self.region.distance(p) <= 1e-9:
             return path
-        conn = self.connection(p, R, t)
+        n = path.getControlCount()
+        last = None if n == 0 else (path.getControl(n - 1)[0], path.getControl(n - 1)[1])
+        conn = self.connection(p, R, t, last)
         if conn is None:
             return path
         out = oc.PathControl(path)
@@ -256,7 +277,7 @@ class NeedleProblem:
 
 
 def path_cost_value(path: oc.PathControl) -> float:
-    """Cost-to-come stored in the last state: the bottleneck force or the length so far."""
+    """Cost-to-come stored in the last state: the objective's cost of the path so far."""
     return float(path.getState(path.getStateCount() - 1)[1][COST])
 
 

@@ -51,7 +51,7 @@ RELAX = {"force": 1.25, "length": 1.01}
 """With refinement: the search prunes at this multiple of the best refined cost (a sampled
 force plan costs some 20-40 % more than its refined self, so pruning at the refined cost
 would starve the search of the plans whose refinements beat it; sampled length plans are
-within a fraction of a percent of theirs)."""
+within a fraction of a percent of theirs). A cost plugin's plans are not refined (factor 1)."""
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ class BottleneckPlanner(ob.Planner):
         self.inner = inner
         self.epsilon = float(epsilon)
         self.refine_plans = bool(refine_plans)
-        self.relax = RELAX[problem.objective_name] if relax is None else float(relax)
+        self.relax = RELAX.get(problem.objective_name, 1.0) if relax is None else float(relax)
         self.on_solution = on_solution
         self.on_plan: Callable[[NeedlePath, float], None] | None = None
         """Called with every plan accepted and its cost (a pool's polisher's feed)."""

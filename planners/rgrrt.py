@@ -6,10 +6,12 @@ the candidates are the nodes from which one backward arc with kappa <= kappa_max
 point, and the nearest is the one whose arc is shortest. The tree extends along that arc by at
 most ``step`` mm; a goal sample that is reachable and free is connected exactly, ending the
 search. Edges are collision-checked every <= 0.5 mm, the force tracks advance in O(1) per edge
-(:func:`needle_ompl.force.edge_step`; once per constant piece in heterogeneous tissue), and an
-edge whose cost-to-come would exceed the current threshold c_max is pruned (nodes above c_max
-are never extended). After ``iteration_limit`` iterations without a solution the tree restarts
-from the root with the limit raised by 5 %.
+(:func:`needle_ompl.force.edge_step`; once per constant piece in heterogeneous tissue), the
+cost-to-come of every edge comes from the objective's ``cost_after`` (the built-in force or
+length, or a cost plugin: :mod:`needle_ompl.objective`), and an edge whose cost-to-come would
+exceed the current threshold c_max is pruned (nodes above c_max are never extended). After
+``iteration_limit`` iterations without a solution the tree restarts from the root with the
+limit raised by 5 %.
 
 With a free target direction, node 0 stands for the target in any direction (or any within the
 scene's target cone): when it is the
@@ -40,6 +42,7 @@ from ompl import util as ou
 from needle_ompl.collision import CHECK_SPACING
 from needle_ompl.force import UNSTARTED, edge_step
 from needle_ompl.geometry import frame_from_direction
+from needle_ompl.objective import Edge
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.space import Tracks
 
@@ -179,7 +182,6 @@ class RGRRT(ob.Planner):
         region = prob.region
         radius = prob.radius
         world = prob.world
-        length_cost = prob.length_cost
         consts = (kmax, P.F_p_rot, P.F_p_norot, P.mu_rot, P.mu_norot, P.f_c, P.is_single)
         step, bias = self.step, self.goal_bias
         free_root = prob.free_target_direction
@@ -212,9 +214,8 @@ class RGRRT(ob.Planner):
                 if connect and not self._connection_ok(i, kappa, phi, L):
                     connect = False
                     ell = min(L, step)
-                n_r, n_n, fcost = self._edge(i, kappa, phi, ell, consts)
+                n_r, n_n, fcost, key = self._edge(i, kappa, phi, ell, consts)
                 depth = t.depth[i] + ell
-                key = depth if length_cost else fcost
                 if not key <= threshold:
                     continue
                 p2, R2 = backward_arc(t.pos[i], t.rot[i], kappa, phi, ell)
@@ -250,8 +251,7 @@ class RGRRT(ob.Planner):
         if not prob.entry_ok(target, R, 0.0, 0.0, L):
             return -1
         i = self._plant_root(q)
-        n_r, n_n, fcost = self._edge(i, 0.0, 0.0, L, consts)
-        key = L if prob.length_cost else fcost
+        n_r, n_n, fcost, key = self._edge(i, 0.0, 0.0, L, consts)
         if not key <= threshold:
             return -1
         p2, R2 = backward_arc(target, R, 0.0, 0.0, L)
@@ -265,21 +265,27 @@ class RGRRT(ob.Planner):
         if arc is None or t.depth[i] + arc[2] > prob.scene.needle.max_length:
             return -1
         kappa, phi, L = arc
-        n_r, n_n, fcost = self._edge(i, kappa, phi, L, consts)
+        n_r, n_n, fcost, key = self._edge(i, kappa, phi, L, consts)
         depth = t.depth[i] + L
-        key = depth if prob.length_cost else fcost
         if not key <= threshold or not self._connection_ok(i, kappa, phi, L):
             return -1
         p2, R2 = backward_arc(t.pos[i], t.rot[i], kappa, phi, L)
         return t.add(p2, R2, n_r, n_n, fcost, key, depth, i, kappa, phi, L)
 
-    def _edge(self, i: int, kappa: float, phi: float, ell: float, consts) -> tuple[float, float, float]:
-        """Force tracks after the backward edge from node i: O(1) in uniform tissue."""
+    def _edge(self, i: int, kappa: float, phi: float, ell: float, consts
+              ) -> tuple[float, float, float, float]:
+        """Force tracks, bottleneck force and cost-to-come (the objective's ``cost_after``)
+        after the backward edge from node i: O(1) in uniform tissue."""
         t = self.tree
         tissue = self.problem.tissue
         if tissue is None:
-            return edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, ell, *consts)
-        return tissue.edge_step(t.n_rot[i], t.n_norot[i], t.force[i], t.pos[i], t.rot[i], kappa, phi, ell)
+            n_r, n_n, e = edge_step(t.n_rot[i], t.n_norot[i], 0.0, kappa, ell, *consts)
+        else:
+            n_r, n_n, e = tissue.edge_step(t.n_rot[i], t.n_norot[i], 0.0, t.pos[i], t.rot[i], kappa, phi, ell)
+        distal = None if t.parent[i] < 0 else (float(t.ctrl[i, 0]), float(t.ctrl[i, 1]))
+        key = self.problem.objective.cost_after(
+            Edge(float(t.key[i]), e, kappa, phi, ell, float(t.depth[i]), distal, t.pos[i], t.rot[i]))
+        return n_r, n_n, max(float(t.force[i]), e), key
 
     def _connection_ok(self, i: int, kappa: float, phi: float, L: float) -> bool:
         t = self.tree

@@ -14,9 +14,10 @@ from ..errors import InputError
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene YAML/JSON")
-    parser.add_argument("--cost", choices=("force", "length", "risk"), default="force",
-                        help="objective: bottleneck shaft force (default), insertion length, or risk "
-                        "(the force plan of least executed CVaR under the noise options)")
+    parser.add_argument("--cost", default="force", metavar="NAME",
+                        help="objective: force, the bottleneck shaft force (default), length, the insertion "
+                        "length, risk (the force plan of least executed CVaR under the noise options), or "
+                        "an installed cost plugin (planned by rgrrt, not refined; docs/plugins.md)")
     parser.add_argument("--planner", default="rgrrt",
                         help="inner planner: rgrrt (default), ompl-rrt, ompl-est, ompl-kpiece")
     parser.add_argument("--time", type=float, default=10.0, metavar="SECONDS", help="time budget")
@@ -67,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.planner not in plugins.names("planners"):
         raise InputError("--planner", "", f"unknown planner {args.planner!r} "
                          f"(known: {', '.join(plugins.names('planners'))})")
+    _check_cost(args)
     from .risk_cmd import spec_from_args
 
     if args.risk_runs is not None and args.risk_runs < 1:
@@ -144,6 +146,18 @@ def run(args: argparse.Namespace) -> int:
     return 0 if solved else 3
 
 
+def _check_cost(args: argparse.Namespace) -> None:
+    """--cost names risk or a registered cost; a cost plugin needs the rgrrt planner."""
+    from ..problem import OBJECTIVES
+
+    costs = plugins.names("costs")
+    if args.cost != "risk" and args.cost not in costs:
+        raise InputError("--cost", "", f"unknown cost {args.cost!r} (known: {', '.join(costs)}, risk)")
+    if args.cost not in (*OBJECTIVES, "risk") and args.planner != "rgrrt":
+        raise InputError("--planner", "", f"the cost plugin {args.cost!r} is planned by rgrrt only "
+                         f"(OMPL's planners propagate {', '.join(OBJECTIVES)}), not {args.planner}")
+
+
 def _threads(args: argparse.Namespace) -> int:
     """--threads, checked; by default every core with RG-RRT and one with OMPL's planners (their
     random numbers come from one process-wide generator, so forked copies would search alike)."""
@@ -183,6 +197,8 @@ def _report(scene, result, plan, args: argparse.Namespace, load_time: float, ran
             unit = "mm" if result.objective == "length" else "mN/mm"
             where += (f", refined {origin.sampled_cost:.4g} -> {result.trace[-1].objective_cost:.4g} {unit}"
                       f" ({result.stats['refinements']} refinements, {result.stats['refine_time']:.3f} s)")
+        if args.cost not in ("force", "length", "risk"):  # a cost plugin: its own cost first
+            where = f", {result.objective} cost {plan['cost']:.6g}{where}"
         print(f"solved {head}: max force {plan['max_force']:.4g} mN/mm, "
               f"length {plan['length']:.2f} mm{where}, "
               f"{len(result.trace)} improvements, first after {result.stats['first_solution_time']:.3f} s"

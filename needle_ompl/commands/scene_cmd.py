@@ -1,4 +1,5 @@
-"""`needle-ompl scene <generator>`: write a scene file from a scene plugin."""
+"""`needle-ompl scene <generator>`: write a scene file from a scene generator (its own, and
+every generator a plugin registers: :mod:`.scene_plugins`)."""
 
 from __future__ import annotations
 
@@ -110,6 +111,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "DIR/chest_ct.seg.nrrd (with derived vessels) + DIR/lung_biopsy.yaml")
     cc.add_argument("--out", required=True, metavar="DIR", help="folder to write into (created if missing)")
     cc.set_defaults(emit=_chest_ct)
+    from .scene_plugins import add_plugin_generators
+
+    add_plugin_generators(sub, set(sub.choices))
 
 
 def _random_spheres(args: argparse.Namespace) -> scene_mod.Scene:
