@@ -29,16 +29,12 @@ search's own (planned with RG-RRT, whose tree holds the edges ``cost_after`` is 
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from ompl import base as ob
 
 from .space import COST
-
-if TYPE_CHECKING:
-    from .path import NeedlePath
-    from .problem import NeedleProblem
 
 COMBINE = ("max", "sum")
 
@@ -83,8 +79,10 @@ class SearchObjective(ob.OptimizationObjective):
         """Cost-to-come after ``edge``; at least ``edge.cost``."""
         raise NotImplementedError
 
-    def path_cost(self, problem: NeedleProblem, path: NeedlePath) -> float:
-        """C of a forward plan of ``problem``, equal to ``cost_after`` folded over its edges."""
+    def path_cost(self, problem: Any, path: Any) -> float:
+        """C of a forward plan (a :class:`~needle_ompl.path.NeedlePath`) of ``problem`` (a
+        :class:`~needle_ompl.problem.NeedleProblem`), equal to ``cost_after`` folded over its
+        edges."""
         raise NotImplementedError
 
     # -- OMPL's view ----------------------------------------------------------------------------
