@@ -141,7 +141,7 @@ def test_the_top_of_the_package_holds_the_model_and_the_ompl_problem():
     made here, not a file that lands there."""
     top = {f.stem for f in (ROOT / PACKAGE).glob("*.py")} - {"__init__"}
     assert top == {"force", "params", "path", "geometry", "space", "errors", "validate",
-                   "scene", "tissue_field", "plugins", "problem", "cli"}
+                   "scene", "tissue_field", "plugins", "problem", "objective", "cli"}
 
 
 LAYERS: dict[str, int] = {
@@ -149,7 +149,7 @@ LAYERS: dict[str, int] = {
     **dict.fromkeys(("", "errors", "validate", "params", "force", "geometry", "path", "space"), 0),
     # the world, the scene in it and the OMPL problem on both
     **dict.fromkeys(("anatomy", "world", "regions", "scenes", "scene", "tissue_field", "plugins",
-                     "problem"), 1),
+                     "objective", "problem"), 1),
     **dict.fromkeys(("planners", "costs", "driver"), 2),  # planning
     "simulation": 3,  # execution
     **dict.fromkeys(("studies", "fitting"), 4),
