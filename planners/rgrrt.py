@@ -277,13 +277,22 @@ class RGRRT(ob.Planner):
         """Force tracks, bottleneck force and cost-to-come (the objective's ``cost_after``)
         after the backward edge from node i: O(1) in uniform tissue."""
         t = self.tree
-        tissue = self.problem.tissue
+        prob = self.problem
+        tissue = prob.tissue
+        if prob.builtin_objective:  # force's and length's cost_after inline: an Edge and a call per
+            # edge would slow the search by half
+            if tissue is None:
+                n_r, n_n, f = edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, ell, *consts)
+            else:
+                n_r, n_n, f = tissue.edge_step(t.n_rot[i], t.n_norot[i], t.force[i], t.pos[i], t.rot[i],
+                                               kappa, phi, ell)
+            return n_r, n_n, f, (t.depth[i] + ell if prob.length_cost else f)
         if tissue is None:
             n_r, n_n, e = edge_step(t.n_rot[i], t.n_norot[i], 0.0, kappa, ell, *consts)
         else:
             n_r, n_n, e = tissue.edge_step(t.n_rot[i], t.n_norot[i], 0.0, t.pos[i], t.rot[i], kappa, phi, ell)
         distal = None if t.parent[i] < 0 else (float(t.ctrl[i, 0]), float(t.ctrl[i, 1]))
-        key = self.problem.objective.cost_after(
+        key = prob.objective.cost_after(
             Edge(float(t.key[i]), e, kappa, phi, ell, float(t.depth[i]), distal, t.pos[i], t.rot[i]))
         return n_r, n_n, max(float(t.force[i]), e), key
 

@@ -20,9 +20,9 @@ import math
 import numpy as np
 
 from needle_ompl.errors import InputError
-from needle_ompl.world.obstacles import Sphere
 from needle_ompl.params import DEFAULT_PRESET, PRESETS
 from needle_ompl.scene import Needle, Scene, check_feasible
+from needle_ompl.world.obstacles import Sphere
 
 BLOCKER_DEPTH = (0.3, 0.7)
 """Range of the blockers' z, as fractions of the length."""
