@@ -41,7 +41,7 @@ def text(value: str) -> str:
 def invocation(action: argparse.Action, formatter: argparse.HelpFormatter) -> str:
     """The argument as ``--help`` shows it (``-h, --help``, ``--time SECONDS``), as code."""
     if not action.option_strings:
-        return f"`{formatter._format_args(action, action.dest if action.metavar is None else action.metavar)}`"
+        return f"`{formatter._format_args(action, formatter._get_default_metavar_for_positional(action))}`"
     if action.nargs == 0:
         return ", ".join(f"`{s}`" for s in action.option_strings)
     args = formatter._format_args(action, formatter._get_default_metavar_for_optional(action))

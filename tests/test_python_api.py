@@ -1,4 +1,4 @@
-"""The README's Python API example, run as a user's script in a fresh interpreter.
+"""The Python API example of docs/python-api.md, run as a user's script in a fresh interpreter.
 
 It must plan with both objectives, evaluate the force profile, write a plan, and exit with
 no nanobind leak report, no Python thread besides the main one and no child process.
@@ -27,9 +27,9 @@ print("THREADS", threading.active_count(), "CHILDREN", len(children))
 
 
 def readme_example() -> str:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "python-api.md").read_text()
     match = re.search(r"<!-- python-api-example -->\n```python\n(.*?)```", text, re.S)
-    assert match, "README lost its Python API example"
+    assert match, "docs/python-api.md lost its Python API example"
     return match.group(1)
 
 
