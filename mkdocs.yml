@@ -58,7 +58,7 @@ nav:
   - Viewing: viewing.md
   - Simulation and risk: simulation.md
   - Fitting the force model: fitting.md
-  - Anatomy, CT and segmentations: anatomy.md
+  - Scenes, anatomy and CT: anatomy.md
   - Exporting to 3D Slicer: slicer.md
   - The force model: force-model.md
   - File formats: formats.md
@@ -68,4 +68,4 @@ nav:
   - Troubleshooting: troubleshooting.md
   - Commands: []
   - Python API:
-      - python-api.md
+      - Overview: python-api.md

@@ -24,6 +24,9 @@ from pathlib import Path
 
 from mkdocs.structure.files import File
 
+from needle_ompl.cli import build_parser
+from needle_ompl.commands import COMMANDS
+
 ROOT = Path(__file__).resolve().parents[1]
 COMMANDS_NAV = "Commands"
 API_NAV = "Python API"
@@ -60,13 +63,13 @@ def _details(action: argparse.Action) -> list[str]:
     return out
 
 
-def parser_section(parser: argparse.ArgumentParser, heading: str, anchor: str, summary: str | None = None,
-                   level: int = 2) -> list[str]:
+def parser_section(parser: argparse.ArgumentParser, heading: str, anchor: str,
+                   summary: str | None = None) -> list[str]:
     """One parser as Markdown: heading, description (else ``summary``, a sub-command's help
     line), usage and its arguments as a definition list (one ``<dt>`` per argument, its
     invocation; help, choices and default below)."""
     formatter = parser._get_formatter()  # argparse offers no public view of its actions
-    lines = [f"{'#' * level} {heading} {{#{anchor}}}", ""]
+    lines = [f"## {heading} {{#{anchor}}}", ""]
     if parser.description or summary:
         lines += [text(parser.description or summary), ""]
     usage = parser.format_usage().strip()
@@ -81,8 +84,7 @@ def parser_section(parser: argparse.ArgumentParser, heading: str, anchor: str, s
             help_text = formatter._expand_help(action) if action.help else ""
             if isinstance(action, argparse._SubParsersAction):
                 choices = [f"[`{name}`](#{anchor}-{name})" for name in action.choices]
-                help_text = help_text or "one of"
-                body = text(help_text) + ": " + ", ".join(choices) + "."
+                body = text(help_text or "one of") + ": " + ", ".join(choices) + "."
             else:
                 body = text(help_text) or "&nbsp;"
             lines += [invocation(action, formatter), f":   {body}", ""]
@@ -93,8 +95,6 @@ def parser_section(parser: argparse.ArgumentParser, heading: str, anchor: str, s
 
 def command_page(name: str) -> str:
     """The Markdown page of ``needle-ompl <name>`` from the parser its ``--help`` prints."""
-    from needle_ompl.cli import build_parser
-
     top = build_parser(name)
     sub = next(a for a in top._actions if isinstance(a, argparse._SubParsersAction))
     parser = sub.choices[name]
@@ -113,8 +113,6 @@ def command_page(name: str) -> str:
 
 def commands_index() -> str:
     """The list of commands with their one-line help."""
-    from needle_ompl.commands import COMMANDS
-
     lines = ["# Commands", "",
              "Every command's page is generated from its parser, as `needle-ompl COMMAND --help` "
              "prints it. Exit codes of every command: 0 success; 2 bad input (one line on stderr "
@@ -183,8 +181,6 @@ def _fill_nav(nav: list, title: str, pages: list) -> None:
 
 
 def _generated() -> dict[str, str]:
-    from needle_ompl.commands import COMMANDS
-
     pages = {"commands/index.md": commands_index()}
     pages.update({f"commands/{name}.md": command_page(name) for name in COMMANDS})
     pages.update({f"api/{module}.md": api_page(module) for module in api_modules()})
@@ -196,10 +192,8 @@ def on_startup(command, **kwargs):
 
 
 def on_config(config, **kwargs):
-    from needle_ompl.commands import COMMANDS
-
     _fill_nav(config["nav"], COMMANDS_NAV,
-              ["commands/index.md"] + [{name: f"commands/{name}.md"} for name in COMMANDS])
+              [{"Overview": "commands/index.md"}] + [{name: f"commands/{name}.md"} for name in COMMANDS])
     packages = installed_packages()
     groups: dict[str, list] = {}
     for module in api_modules():

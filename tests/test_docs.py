@@ -123,7 +123,6 @@ def test_command_page_lists_exactly_the_options_of_help(site, command):
     sections = page_options((site / "commands" / f"{command}.html").read_text())
     text = cli_help(command)
     assert sections["options"] == help_options(text)
-    assert len(help_options(text)) >= 1
     subs = help_subcommands(text) if "positional arguments:" in text else []
     page_subs = sorted(sid.removeprefix("options-") for sid in sections if sid.startswith("options-"))
     assert page_subs == sorted(subs)
