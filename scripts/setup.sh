@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Create .venv with needle-ompl and its test tools, compile and cache every kernel the commands
-# run, and install Debian's chromium for the browser tests when running as root. Safe to run
-# again: what is done already takes a second.
+# Create .venv with needle-ompl, its test tools and the docs site's builder (MkDocs), compile
+# and cache every kernel the commands run, and install Debian's chromium for the browser tests
+# when running as root. Safe to run again: what is done already takes a second.
 #
 # The steps overlap: chromium installs in the background while uv installs the Python packages
 # and `needle-ompl warm` compiles the kernels on every core; a failed background install still
@@ -21,7 +21,7 @@ fi
 if [ ! -x .venv/bin/uv ]; then
   .venv/bin/python -m pip install -q --disable-pip-version-check uv
 fi
-.venv/bin/uv pip install --python .venv/bin/python -q -e ".[test]"
+.venv/bin/uv pip install --python .venv/bin/python -q -e ".[test,docs]"
 # Compile again only when a source file changed since the last warm (numba's cache is keyed by
 # each source file's time stamp).
 stamp=.venv/.warm
