@@ -1,0 +1,180 @@
+"""What a command costs before and after its work: compiling, importing, a whole short plan.
+
+    .venv/bin/python scripts/bench_startup.py [--baseline REV] [--repeats 5] [--ct]
+
+Per code revision (this checkout, and with ``--baseline REV`` that revision installed into
+``out/baseline-REV`` as ``scripts/bench_planner.py`` does), each figure in fresh processes:
+
+- **compile, cold and warm**: ``plan`` (200 iterations, one thread), ``refine --time 0.5``,
+  ``simulate --plan`` (one run) and ``risk`` (two runs) on the default scene, each first with an
+  empty numba cache (``NUMBA_CACHE_DIR`` a new folder: every kernel it runs is compiled) and
+  then ``--repeats`` times with that cache: "cold" is the first process's wall time, "warm" the
+  later ones' median, and "compile" their difference. For ``plan`` also its reported setup.
+- **warm**: ``needle-ompl warm`` on an empty cache (every kernel, on every core), this code only.
+- **imports**: the interpreter start plus importing what ``plan`` imports before it reads the
+  scene (the CLI, the plan command, the planning driver), median wall time.
+- **plan --time 1**: the whole process on the default scene (default threads), median wall.
+- with ``--ct``: on the CT-sized segmentation of ``scripts/bench_anatomy.py`` (its inputs made
+  once), ``plan --time 2`` with the field cached, the process's wall time less its search.
+
+Revisions run interleaved, one process at a time. Results: ``out/bench-startup/results.json``
+and a table on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_planner import baseline_site  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "out" / "bench-startup"
+SCENE = ROOT / "scenes" / "default.yaml"
+IMPORTS = ("import needle_ompl.cli, needle_ompl.commands.plan_cmd, importlib.util as u\n"
+           "importlib = __import__('importlib')\n"
+           "importlib.import_module('needle_ompl.driver.planning' if u.find_spec('needle_ompl.driver') "
+           "else 'needle_ompl.planning')")
+
+
+def timed(args: list[str], env: dict[str, str], cwd: str) -> tuple[float, subprocess.CompletedProcess]:
+    t0 = time.perf_counter()
+    proc = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(args[2:5])} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
+    return wall, proc
+
+
+def cli(*words: str) -> list[str]:
+    return [sys.executable, "-m", "needle_ompl.cli", *words]
+
+
+def commands(tmp: Path, plan: Path) -> dict[str, list[str]]:
+    return {
+        "plan": cli("plan", str(SCENE), "--iterations", "200", "--threads", "1", "--out", str(tmp / "p.json")),
+        "refine": cli("refine", str(plan), "--time", "0.5", "--out", str(tmp / "r.json")),
+        "simulate": cli("simulate", str(SCENE), "--plan", str(plan), "--runs", "1", "--workers", "1",
+                        "--out", str(tmp / "sim")),
+        "risk": cli("risk", str(plan), "--runs", "2", "--workers", "1"),
+    }
+
+
+def compile_times(env: dict[str, str], plan: Path, repeats: int) -> dict:
+    """Cold and warm wall time of each command (module docstring)."""
+    out = {}
+    for name in ("plan", "refine", "simulate", "risk"):
+        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
+            run_env = {**env, "NUMBA_CACHE_DIR": cache}
+            walls, setups = [], []
+            for _ in range(repeats + 1):
+                shutil.rmtree(Path(tmp) / "sim", ignore_errors=True)
+                wall, _ = timed(commands(Path(tmp), plan)[name], run_env, tmp)
+                walls.append(wall)
+                if name == "plan":
+                    setups.append(json.loads((Path(tmp) / "p.json").read_text())["stats"]["setup_time"])
+            warm = statistics.median(walls[1:])
+            out[name] = {"cold": walls[0], "warm": warm, "compile": walls[0] - warm}
+            if setups:
+                out[name].update(setup_cold=setups[0], setup_warm=statistics.median(setups[1:]))
+    return out
+
+
+def warm_command(env: dict[str, str]) -> float:
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as tmp:
+        return timed(cli("warm"), {**env, "NUMBA_CACHE_DIR": cache}, tmp)[0]
+
+
+def imports(env: dict[str, str], repeats: int) -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        return statistics.median(timed([sys.executable, "-c", IMPORTS], env, tmp)[0] for _ in range(repeats))
+
+
+def plan_process(env: dict[str, str], scene: Path, seconds: float, repeats: int) -> dict:
+    """Median whole-process wall time of ``plan --time seconds``, and of it outside the search."""
+    walls, outside = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "p.json"
+        for _ in range(repeats):
+            wall, _ = timed(cli("plan", str(scene), "--time", str(seconds), "--out", str(out)), env, tmp)
+            walls.append(wall)
+            outside.append(wall - json.loads(out.read_text())["stats"]["wall_time"])
+    return {"wall": statistics.median(walls), "outside": statistics.median(outside)}
+
+
+def ct_scene(env: dict[str, str]) -> Path:
+    """bench_anatomy's CT-sized scene (made once), its field cached by one plan."""
+    from bench_anatomy import make_inputs
+
+    scene = Path(make_inputs()["scene"])
+    with tempfile.TemporaryDirectory() as tmp:
+        timed(cli("plan", str(scene), "--time", "1", "--out", str(Path(tmp) / "p.json")), env, tmp)
+    return scene
+
+
+def table(results: dict) -> None:
+    names = list(results)
+    print("| figure | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+
+    def row(label: str, get) -> None:
+        cells = []
+        for n in names:
+            try:
+                cells.append(get(results[n]))
+            except KeyError:
+                cells.append("-")
+        print(f"| {label} | " + " | ".join(cells) + " |")
+
+    for c in ("plan", "refine", "simulate", "risk"):
+        row(f"`{c}` cold / warm process (s); compile", lambda r, c=c: (
+            f"{r['compile'][c]['cold']:.2f} / {r['compile'][c]['warm']:.2f}; {r['compile'][c]['compile']:.2f}"))
+    row("`plan` setup cold / warm (s)", lambda r: (
+        f"{r['compile']['plan']['setup_cold']:.2f} / {r['compile']['plan']['setup_warm']:.2f}"))
+    row("`warm` on an empty cache (s)", lambda r: f"{r['warm']:.1f}")
+    row("interpreter + plan's imports, median (s)", lambda r: f"{r['imports']:.2f}")
+    row("`plan --time 1` process, median (s)", lambda r: f"{r['plan_1s']['wall']:.2f}")
+    row("CT: cached `plan --time 2`, outside the search, median (s)", lambda r: f"{r['ct']['outside']:.2f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--baseline", metavar="REV", help="git revision to measure beside this code")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--ct", action="store_true", help="also the CT-sized segmentation (makes it once)")
+    args = ap.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    base_env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR")}
+    codes = {"this": base_env}
+    if args.baseline:
+        codes[f"baseline {args.baseline}"] = {**base_env, "PYTHONPATH": str(baseline_site(args.baseline))}
+    plan = OUT / "plan.json"
+    timed(cli("plan", str(SCENE), "--iterations", "3000", "--threads", "1", "--out", str(plan)), base_env,
+          str(OUT))
+    results: dict[str, dict] = {name: {} for name in codes}
+    ct = ct_scene(base_env) if args.ct else None
+    for name, env in codes.items():
+        results[name]["compile"] = compile_times(env, plan, args.repeats)
+    results["this"]["warm"] = warm_command(base_env)
+    for name, env in codes.items():  # interleaved: the host's speed drifts
+        results[name]["imports"] = imports(env, args.repeats)
+    for name, env in codes.items():
+        results[name]["plan_1s"] = plan_process(env, SCENE, 1.0, args.repeats)
+    if ct is not None:
+        for name, env in codes.items():
+            results[name]["ct"] = plan_process(env, ct, 2.0, args.repeats)
+    (OUT / "results.json").write_text(json.dumps(results, indent=1))
+    table(results)
+
+
+if __name__ == "__main__":
+    main()
