@@ -74,6 +74,9 @@ class Link:
     wake-up pair) became readable (closing), or raises OSError when the attempt failed.
     """
 
+    #: a client waits ``backoff.initial`` after losing its peer before dialling again
+    PAUSE_AFTER_DISCONNECT = True
+
     def __init__(self, opener: Callable[[socket.socket], socket.socket | None], *,
                  latest: Collection[str] = (), devices: Collection[str] | None = None,
                  backoff: Backoff = Backoff(), reconnect: bool = True, maxlen: int = 1024,
@@ -168,7 +171,7 @@ class Link:
                 break
             delay = self._backoff.initial
             self._serve(_tune(sock))
-            if not self._reconnect:
+            if not self._reconnect or (self.PAUSE_AFTER_DISCONNECT and self._stop.wait(delay)):
                 break
         self.inbox.close()
 
@@ -223,6 +226,8 @@ def connect(host: str, port: int = DEFAULT_PORT, *, connect_timeout: float = 2.0
 class Server(Link):
     """A link that listens on ``host:port`` (``port`` 0: any free one, see ``self.port``) and
     serves one client at a time; when it leaves, the next one is accepted."""
+
+    PAUSE_AFTER_DISCONNECT = False
 
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", **options: object) -> None:
         self._listener = socket.create_server((host, port), backlog=4)

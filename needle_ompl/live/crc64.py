@@ -10,9 +10,9 @@ with register initialised to 0, no reflection and no final XOR (``CRC64`` of pyi
 
 Two ways to the same number:
 
-* short bodies (a TRANSFORM's 48 bytes) run the classic byte-at-a-time table,
-  ``r <- (r << 8) XOR T[(r >> 56) XOR b]``;
-* long bodies (a POLYDATA of a few kB) use linearity over GF(2). With B[k, v] = v(x) x^(64+8k)
+* bodies shorter than ``VECTOR_FROM`` bytes (a short STRING) run the classic byte-at-a-time
+  table, ``r <- (r << 8) XOR T[(r >> 56) XOR b]``;
+* longer ones (a TRANSFORM's 48 bytes, a POLYDATA of a few kB: 0.08 ms for 5 kB) use linearity over GF(2). With B[k, v] = v(x) x^(64+8k)
   mod P, the contribution of byte value v lying k bytes before the end, the CRC of a chunk of
   ``CHUNK`` bytes is the XOR of B over its bytes (one numpy gather and reduction for all chunks,
   the body front-padded with zero bytes, which leave a CRC started at 0 unchanged), and chunks
