@@ -12,12 +12,13 @@ Two ways to the same number:
 
 * bodies shorter than ``VECTOR_FROM`` bytes (a short STRING) run the classic byte-at-a-time
   table, ``r <- (r << 8) XOR T[(r >> 56) XOR b]``;
-* longer ones (a TRANSFORM's 48 bytes, a POLYDATA of a few kB: 0.08 ms for 5 kB) use linearity over GF(2). With B[k, v] = v(x) x^(64+8k)
-  mod P, the contribution of byte value v lying k bytes before the end, the CRC of a chunk of
-  ``CHUNK`` bytes is the XOR of B over its bytes (one numpy gather and reduction for all chunks,
-  the body front-padded with zero bytes, which leave a CRC started at 0 unchanged), and chunks
-  chain by Horner's rule, CRC(M1 M2) = CRC(M1) x^(8 |M2|) + CRC(M2) mod P, where multiplying a
-  CRC by x^(8 CHUNK) is 8 lookups in B.
+* longer ones (a TRANSFORM's 48 bytes; a POLYDATA of 5 kB in about 0.04 ms) use linearity
+  over GF(2). With B[k, v] = v(x) x^(64+8k) mod P, the contribution of byte value v lying k
+  bytes before the end, the CRC of a chunk of ``CHUNK`` bytes is the XOR of B over its bytes
+  (one numpy gather and reduction for all chunks, the body front-padded with zero bytes, which
+  leave a CRC started at 0 unchanged), and chunks chain by Horner's rule,
+  CRC(M1 M2) = CRC(M1) x^(8 |M2|) + CRC(M2) mod P, where multiplying a CRC by x^(8 CHUNK) is
+  8 lookups in B.
 """
 
 from __future__ import annotations
