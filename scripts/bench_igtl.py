@@ -9,7 +9,7 @@ A TRANSFORM is handed to the socket and timed until the peer has decoded it (CRC
 * ``link delivered``: the same until ``receive()`` returns it in the consuming thread;
 * ``pyigtl``: the same bytes written on a plain socket until pyigtl's
   ``OpenIGTLinkServer.wait_for_message`` returns them (pyigtl polls every 10 ms), when pyigtl is
-  installed (``pip install pyigtl``; not a dependency of the project).
+  installed (``pip install pyigtl`` or the ``bench`` extra; not a dependency of the project).
 
 One message at a time, ``--interval`` s apart. Prints median and p99 in ms (targets: median
 <= 0.5 ms, p99 <= 2 ms), and the CRC time of a 4.9 kB POLYDATA body (300 points, one line).
