@@ -71,7 +71,11 @@ class Link:
     """One OpenIGTLink peer at a time, (re)opened by ``opener`` in the reader thread.
 
     ``opener(wake)`` returns a connected socket, None when ``wake`` (the read end of the
-    wake-up pair) became readable (closing), or raises OSError when the attempt failed.
+    wake-up pair) became readable (closing), or raises OSError when the attempt failed (tried
+    again after the backoff). ``latest``: devices whose readings are latest-wins (Inbox);
+    ``devices``: when given, messages from other devices are skipped as "unknown_device";
+    ``reconnect=False``: once the first connection ends the link stays down and ``receive``
+    returns None; ``maxlen``: messages kept waiting at most.
     """
 
     #: a client waits ``backoff.initial`` after losing its peer before dialling again
