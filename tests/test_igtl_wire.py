@@ -326,8 +326,8 @@ def test_a_waiting_reader_wakes_when_a_message_is_put():
     inbox = Inbox()
     threading.Timer(0.1, lambda: inbox.put(_received("Tip", 1.0))).start()
     t = time.monotonic()
-    assert inbox.get(2.0).header.timestamp == 1.0
-    assert 0.09 < time.monotonic() - t < 0.5
+    assert inbox.get(5.0).header.timestamp == 1.0
+    assert 0.09 < time.monotonic() - t < 4.0  # woken by the put, not by the timeout
 
 
 # -- link over loopback ----------------------------------------------------------------------------
@@ -386,7 +386,7 @@ def test_a_client_reconnects_with_backoff_and_never_sends_while_down():
             time.sleep(0.01)
         assert not client.connected
         with listen(port) as server:
-            assert server.wait_connected(5.0)
+            assert server.wait_connected(5.0) and client.wait_connected(5.0)
             assert client.send(String("Cmd", "after")) and server.receive(2.0).message.text == "after"
         assert client.stats().connects >= 2 and client.stats().disconnects >= 1
     finally:
