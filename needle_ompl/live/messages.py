@@ -313,7 +313,7 @@ class GetRequest:
     timestamp: float | None = None
 
     @property
-    def TYPE(self) -> str:  # noqa: N802 - the same attribute name as the other messages' class constant
+    def TYPE(self) -> str:  # a property here, a class constant in the other messages
         return "GET_" + self.of
 
     def __post_init__(self) -> None:
