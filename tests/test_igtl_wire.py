@@ -297,11 +297,13 @@ def test_the_stream_skips_malformed_messages_and_decodes_the_next():
 
 def test_an_absurd_body_size_means_the_stream_is_out_of_step():
     decoder = StreamDecoder(max_body=1000)
-    with pytest.raises(WireError, match="out of step"):
-        decoder.feed(pack_header("TRANSFORM", "Tip", 0.0, 10**6, 0))
-    decoder.feed(encode(String("S", "half"), 0.0)[:62])
-    decoder.close()
-    assert decoder.skipped == {"truncated": 1}
+    out = decoder.feed(encode(String("S", "before"), 0.0) + pack_header("TRANSFORM", "Tip", 0.0, 10**6, 0))
+    assert [r.message.text for r in out] == ["before"] and "out of step" in decoder.out_of_step
+    assert decoder.feed(encode(String("S", "after"), 0.0)) == [] and decoder.skipped == {"header": 1}
+    partial = StreamDecoder()
+    partial.feed(encode(String("S", "half"), 0.0)[:62])
+    partial.close()
+    assert partial.skipped == {"truncated": 1}
 
 
 # -- inbox -----------------------------------------------------------------------------------------
@@ -367,6 +369,20 @@ def test_the_server_skips_malformed_input_from_a_raw_socket():
             raw.sendall(encode(String("Tip", "again"), 3.0))
             assert server.receive(5.0).message.text == "again"
         assert server.stats().connects == 2
+
+
+def test_a_stream_out_of_step_drops_the_connection_and_the_next_client_is_served():
+    with listen(0) as server:
+        with socket.create_connection(("127.0.0.1", server.port)) as raw:
+            raw.sendall(encode(String("Tip", "first"), 1.0)
+                        + pack_header("TRANSFORM", "Tip", 0.0, 1 << 40, 0))
+            assert server.receive(5.0).message.text == "first"
+            raw.settimeout(5.0)
+            assert raw.recv(10) == b""  # the server hung up
+        assert server.stats().skipped == {"header": 1}
+        with socket.create_connection(("127.0.0.1", server.port)) as raw:
+            raw.sendall(encode(String("Tip", "second"), 2.0))
+            assert server.receive(5.0).message.text == "second"
 
 
 def test_a_client_reconnects_with_backoff_and_never_sends_while_down():

@@ -25,7 +25,6 @@ from collections.abc import Callable, Collection
 from dataclasses import dataclass
 
 from needle_ompl.live.codec import Received, encode
-from needle_ompl.live.header import WireError
 from needle_ompl.live.inbox import Inbox
 from needle_ompl.live.messages import Message
 from needle_ompl.live.stream import StreamDecoder
@@ -198,15 +197,13 @@ class Link:
                 if not data:
                     decoder.close()
                     break
-                try:
-                    messages = decoder.feed(data)
-                except WireError as e:
-                    self._skipped[e.reason] += 1
-                    log.warning("%s: %s; dropping the connection", self.name, e)
-                    break
+                messages = decoder.feed(data)
                 self._received += len(messages)
                 for m in messages:
                     self.inbox.put(m)
+                if decoder.out_of_step:
+                    log.warning("%s: %s; dropping the connection", self.name, decoder.out_of_step)
+                    break
         finally:
             with self._send_lock:
                 self._sock = None

@@ -6,8 +6,9 @@ fit its type, an unknown type, or (when ``devices`` is given) a device nobody li
 queries excepted: their device names the asker) is skipped, counted under its reason and logged
 (the first ``LOUD`` of each reason as warnings, later ones at debug level), and the next message
 is read. Only a header whose
-body size exceeds ``max_body`` (the stream has lost its framing) is fatal: the reader raises
-WireError("header") and the connection must be dropped.
+body size exceeds ``max_body`` (the stream has lost its framing) is fatal: it is counted as
+"header", ``out_of_step`` then says why, later bytes are ignored, and the connection must be
+dropped (the messages completed before it are still returned).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ class StreamDecoder:
         self.check_crc = check_crc
         self.skipped: Counter[str] = Counter() if skipped is None else skipped
         self.decoded = 0
+        self.out_of_step: str | None = None
         self._buffer = bytearray()
 
     @property
@@ -55,6 +57,8 @@ class StreamDecoder:
                 "OpenIGTLink message skipped (%s #%d): %s", reason, self.skipped[reason], problem)
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Received]:
+        if self.out_of_step:
+            return []
         buf = self._buffer
         buf += data
         out: list[Received] = []
@@ -62,9 +66,12 @@ class StreamDecoder:
         while len(buf) - at >= HEADER_SIZE:
             header = parse_header(memoryview(buf)[at:at + HEADER_SIZE])
             if header.body_size > self.max_body:
+                self.out_of_step = (f"{header.type!r} {header.device!r}: body size {header.body_size} "
+                                    f"beyond {self.max_body}: the stream is out of step")
+                self._skip("header", self.out_of_step)
                 del buf[:]
-                raise WireError("header", f"{header.type!r} {header.device!r}: body size {header.body_size} "
-                                          f"beyond {self.max_body}: the stream is out of step")
+                at = 0
+                break
             end = at + HEADER_SIZE + header.body_size
             if end > len(buf):
                 break
