@@ -5,10 +5,9 @@ header's body size even when a body cannot be decoded: a bad CRC, a body whose s
 fit its type, an unknown type, or (when ``devices`` is given) a device nobody listens to (GET_*
 queries excepted: their device names the asker) is skipped, counted under its reason and logged
 (the first ``LOUD`` of each reason as warnings, later ones at debug level), and the next message
-is read. Only a header whose
-body size exceeds ``max_body`` (the stream has lost its framing) is fatal: it is counted as
-"header", ``out_of_step`` then says why, later bytes are ignored, and the connection must be
-dropped (the messages completed before it are still returned).
+is read. Only a header whose body size exceeds ``max_body`` (the stream has lost its framing) is
+fatal: it is counted as "header", ``out_of_step`` then says why, later bytes are ignored, and the
+connection must be dropped (the messages completed before it are still returned).
 """
 
 from __future__ import annotations
