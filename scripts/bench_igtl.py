@@ -7,19 +7,26 @@ A TRANSFORM is handed to the socket and timed until the peer has decoded it (CRC
 * ``link decoded``: ``Link.send`` (encode + write) until the server link's reader thread has
   decoded it (the message's own monotonic stamp);
 * ``link delivered``: the same until ``receive()`` returns it in the consuming thread;
+* ``socket floor``: the same bytes written on a plain socket until a thread blocked in a plain
+  ``recv()`` has them (no decoding): what waking a reader costs on the machine at the time,
+  the floor under the two above;
 * ``pyigtl``: the same bytes written on a plain socket until pyigtl's
   ``OpenIGTLinkServer.wait_for_message`` returns them (pyigtl polls every 10 ms), when pyigtl is
   installed (``pip install pyigtl`` or the ``bench`` extra; not a dependency of the project).
 
-One message at a time, ``--interval`` s apart. Prints median and p99 in ms (targets: median
-<= 0.5 ms, p99 <= 2 ms), and the CRC time of a 4.9 kB POLYDATA body (300 points, one line).
+One message at a time, ``--interval`` s apart, the same random frames (``--seed``) in each
+part. Prints median and p99 in ms (targets: median <= 0.5 ms, p99 <= 2 ms), the load average
+(other processes on the machine lengthen every wake-up), and the CRC time of a 4.9 kB POLYDATA
+body (300 points, one line).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
+import threading
 import time
 
 import numpy as np
@@ -65,6 +72,43 @@ def bench_link(matrices: list[np.ndarray], interval: float) -> tuple[dict, dict]
             time.sleep(interval)
         assert server.stats().skipped == {}
     return summary(decoded), summary(delivered)
+
+
+def bench_floor(matrices: list[np.ndarray], interval: float) -> dict:
+    listener = socket.create_server(("127.0.0.1", 0))
+    sender = socket.create_connection(listener.getsockname()[:2])
+    receiver, _ = listener.accept()
+    listener.close()
+    for s in (sender, receiver):
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    arrived: list[float] = []
+    ready = threading.Event()
+
+    def read() -> None:
+        buffered = 0
+        while chunk := receiver.recv(1 << 16):
+            buffered += len(chunk)
+            if buffered >= size:
+                buffered -= size
+                arrived.append(time.monotonic())
+                ready.set()
+
+    data = [encode(Transform("NeedleTipToReference", m, float(i + 1))) for i, m in enumerate(matrices)]
+    size = len(data[0])
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    out = []
+    for raw in data:
+        ready.clear()
+        t0 = time.monotonic()
+        sender.sendall(raw)
+        assert ready.wait(5.0)
+        out.append(arrived[-1] - t0)
+        time.sleep(interval)
+    sender.close()
+    thread.join(5.0)
+    receiver.close()
+    return summary(out)
 
 
 def bench_pyigtl(matrices: list[np.ndarray], interval: float) -> dict | None:
@@ -115,9 +159,10 @@ def main() -> None:
     args = ap.parse_args()
     matrices = frames(args.count, args.seed)
     decoded, delivered = bench_link(matrices, args.interval)
+    floor = bench_floor(matrices, args.interval)
     theirs = bench_pyigtl(matrices, args.interval)
     crc = crc_time()
-    rows = [("link decoded", decoded), ("link delivered", delivered)]
+    rows = [("link decoded", decoded), ("link delivered", delivered), ("socket floor", floor)]
     rows += [("pyigtl", theirs)] if theirs else []
     for name, s in rows:
         print(f"{name:15s} median {s['median_ms']:7.3f} ms  p99 {s['p99_ms']:7.3f} ms  "
@@ -125,10 +170,13 @@ def main() -> None:
     if theirs is None:
         print("pyigtl          not installed (pip install pyigtl)")
     print(f"CRC-64 of a {crc['bytes']}-byte POLYDATA body: {crc['median_ms']:.3f} ms (median)")
+    load = os.getloadavg()
+    print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs")
     if args.out:
         with open(args.out, "w") as f:
-            json.dump({"link_decoded": decoded, "link_delivered": delivered, "pyigtl": theirs, "crc": crc,
-                       "count": args.count, "interval_s": args.interval}, f, indent=2)
+            json.dump({"link_decoded": decoded, "link_delivered": delivered, "socket_floor": floor,
+                       "pyigtl": theirs, "crc": crc,
+                       "count": args.count, "interval_s": args.interval, "load_average": load}, f, indent=2)
 
 
 if __name__ == "__main__":

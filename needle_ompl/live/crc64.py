@@ -10,9 +10,9 @@ with register initialised to 0, no reflection and no final XOR (``CRC64`` of pyi
 
 Two ways to the same number:
 
-* bodies shorter than ``VECTOR_FROM`` bytes (a short STRING) run the classic byte-at-a-time
-  table, ``r <- (r << 8) XOR T[(r >> 56) XOR b]``;
-* longer ones (a TRANSFORM's 48 bytes; a POLYDATA of 5 kB in about 0.04 ms) use linearity
+* bodies shorter than ``VECTOR_FROM`` bytes (a TRANSFORM's 48, a STRING command) run the
+  classic byte-at-a-time table, ``r <- (r << 8) XOR T[(r >> 56) XOR b]``;
+* longer ones (a POLYDATA of 5 kB in about 0.04 ms) use linearity
   over GF(2). With B[k, v] = v(x) x^(64+8k) mod P, the contribution of byte value v lying k
   bytes before the end, the CRC of a chunk of ``CHUNK`` bytes is the XOR of B over its bytes
   (one numpy gather and reduction for all chunks, the body front-padded with zero bytes, which
@@ -28,8 +28,9 @@ import numpy as np
 POLY = 0x42F0E1EBA9EA3693
 _MASK = (1 << 64) - 1
 _TOP = 1 << 63
-#: bodies at least this long take the vectorised path
-VECTOR_FROM = 32
+#: bodies at least this long take the vectorised path: where the two cross for a message now and
+#: then (caches cold, 40 Hz), about 200-400 bytes; back to back the table loses from 48 bytes on
+VECTOR_FROM = 256
 
 
 def _byte_table() -> tuple[int, ...]:

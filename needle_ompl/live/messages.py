@@ -32,6 +32,7 @@ import numpy as np
 from needle_ompl.live.header import TYPE_SIZE, WireError
 
 _STRING_CODECS = {3: "ascii", 106: "utf-8"}
+_TRANSFORM = struct.Struct(">12f")  # R11 R21 R31 R12 R22 R32 R13 R23 R33 TX TY TZ
 POINT_SIZE = 136
 _POINT = struct.Struct(">64s32s4B3ff20s")
 _STATUS = struct.Struct(">Hq20s")
@@ -79,18 +80,14 @@ class Transform:
         object.__setattr__(self, "matrix", _readonly(m))
 
     def pack_body(self) -> bytes:
-        m = self.matrix
-        values = np.concatenate([m[:3, :3].T.ravel(), m[:3, 3]])
-        return values.astype(">f4").tobytes()
+        (a, b, c, x), (d, e, f, y), (g, h, i, z), _ = self.matrix.tolist()
+        return _TRANSFORM.pack(a, d, g, b, e, h, c, f, i, x, y, z)
 
     @classmethod
     def unpack_body(cls, device: str, timestamp: float, body: bytes) -> Transform:
-        _exact(body, 48, cls.TYPE)
-        v = np.frombuffer(body, dtype=">f4").astype(float)
-        m = np.eye(4)
-        m[:3, :3] = v[:9].reshape(3, 3).T
-        m[:3, 3] = v[9:]
-        return cls(device, m, timestamp)
+        _exact(body, _TRANSFORM.size, cls.TYPE)
+        a, d, g, b, e, h, c, f, i, x, y, z = _TRANSFORM.unpack(body)
+        return cls(device, [[a, b, c, x], [d, e, f, y], [g, h, i, z], [0.0, 0.0, 0.0, 1.0]], timestamp)
 
 
 @dataclass(frozen=True)
