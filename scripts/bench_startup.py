@@ -61,7 +61,8 @@ def cli(*words: str) -> list[str]:
 
 def commands(tmp: Path, plan: Path) -> dict[str, list[str]]:
     return {
-        "plan": cli("plan", str(SCENE), "--iterations", "200", "--threads", "1", "--out", str(tmp / "p.json")),
+        "plan": cli("plan", str(SCENE), "--iterations", "200", "--threads", "1",
+                    "--out", str(tmp / "p.json")),
         "refine": cli("refine", str(plan), "--time", "0.5", "--out", str(tmp / "r.json")),
         "simulate": cli("simulate", str(SCENE), "--plan", str(plan), "--runs", "1", "--workers", "1",
                         "--out", str(tmp / "sim")),
@@ -136,8 +137,8 @@ def table(results: dict) -> None:
         print(f"| {label} | " + " | ".join(cells) + " |")
 
     for c in ("plan", "refine", "simulate", "risk"):
-        row(f"`{c}` cold / warm process (s); compile", lambda r, c=c: (
-            f"{r['compile'][c]['cold']:.2f} / {r['compile'][c]['warm']:.2f}; {r['compile'][c]['compile']:.2f}"))
+        row(f"`{c}` cold / warm process (s); compile", lambda r, c=c: "{cold:.2f} / {warm:.2f}; {compile:.2f}"
+            .format(**r["compile"][c]))
     row("`plan` setup cold / warm (s)", lambda r: (
         f"{r['compile']['plan']['setup_cold']:.2f} / {r['compile']['plan']['setup_warm']:.2f}"))
     row("`warm` on an empty cache (s)", lambda r: f"{r['warm']:.1f}")

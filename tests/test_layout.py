@@ -153,7 +153,7 @@ LAYERS: dict[str, int] = {
     **dict.fromkeys(("planners", "costs", "driver"), 2),  # planning
     "simulation": 3,  # execution
     **dict.fromkeys(("studies", "fitting"), 4),
-    **dict.fromkeys(("viz", "export", "commands", "cli"), 5),  # viewers, files, the command line
+    **dict.fromkeys(("viz", "live", "export", "commands", "cli"), 5),  # viewers, links, files, the CLI
 }
 """DESIGN.md's arrows, model <- world <- planning <- execution <- studies, with viz, export and
 the commands on top: a module may import its own layer and the ones below, never one above.
