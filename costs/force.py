@@ -17,6 +17,7 @@ class MaxForceObjective(SearchObjective):
 
     combine = "max"
     unit = "mN/mm"
+    inline = "force"
 
     def cost_after(self, edge: Edge) -> float:
         return max(edge.cost, edge.edge_force)

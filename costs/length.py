@@ -15,6 +15,7 @@ class LengthObjective(SearchObjective):
 
     combine = "sum"
     unit = "mm"
+    inline = "length"
 
     def cost_after(self, edge: Edge) -> float:
         return edge.cost + edge.length

@@ -69,6 +69,11 @@ class SearchObjective(ob.OptimizationObjective):
     """``"max"`` or ``"sum"`` (module docstring)."""
     unit = ""
     """Unit of the cost, for messages (e.g. ``mN/mm``, ``mm``)."""
+    inline: str | None = None
+    """``"force"`` or ``"length"`` for the built-in costs, whose ``cost_after`` is the search's
+    own bottleneck or depth: RG-RRT and the problem then compute it without the call (an Edge
+    and a call per edge halve the search's speed). None for every other cost; a subclass that
+    changes ``cost_after`` sets it back to None."""
 
     def __init__(self, si) -> None:
         super().__init__(si)

@@ -174,10 +174,12 @@ class NeedleProblem:
         objective's ``cost_after``; ``distal`` is the (kappa, phi) of the segment distal to it
         (None: the target, or not known, as in OMPL's goal test, which only the built-in costs
         use)."""
-        if self.builtin_objective:  # the same costs as force's and length's cost_after, inline
-            n_r, n_n, c = self.edge_forces(t.n_rot, t.n_norot, 0.0 if self.length_cost else t.cost, p, R,
+        inline = self.objective.inline
+        if inline is not None:  # force's and length's cost_after, inline
+            length_cost = inline == "length"
+            n_r, n_n, c = self.edge_forces(t.n_rot, t.n_norot, 0.0 if length_cost else t.cost, p, R,
                                            kappa, phi, length)
-            return Tracks(n_r, n_n, t.depth + length if self.length_cost else c, t.depth + length)
+            return Tracks(n_r, n_n, t.depth + length if length_cost else c, t.depth + length)
         n_r, n_n, e = self.edge_forces(t.n_rot, t.n_norot, 0.0, p, R, kappa, phi, length)
         cost = self.objective.cost_after(Edge(t.cost, e, kappa, phi, length, t.depth, distal, p, R))
         return Tracks(n_r, n_n, cost, t.depth + length)

@@ -279,14 +279,14 @@ class RGRRT(ob.Planner):
         t = self.tree
         prob = self.problem
         tissue = prob.tissue
-        if prob.builtin_objective:  # force's and length's cost_after inline: an Edge and a call per
-            # edge would slow the search by half
+        inline = prob.objective.inline
+        if inline is not None:  # force's and length's cost_after (SearchObjective.inline)
             if tissue is None:
                 n_r, n_n, f = edge_step(t.n_rot[i], t.n_norot[i], t.force[i], kappa, ell, *consts)
             else:
                 n_r, n_n, f = tissue.edge_step(t.n_rot[i], t.n_norot[i], t.force[i], t.pos[i], t.rot[i],
                                                kappa, phi, ell)
-            return n_r, n_n, f, (t.depth[i] + ell if prob.length_cost else f)
+            return n_r, n_n, f, (t.depth[i] + ell if inline == "length" else f)
         if tissue is None:
             n_r, n_n, e = edge_step(t.n_rot[i], t.n_norot[i], 0.0, kappa, ell, *consts)
         else:
