@@ -133,7 +133,7 @@ def test_command_page_lists_exactly_the_options_of_help(site, command):
 def test_plan_page_shows_help_text_default_and_choices(site):
     page = (site / "commands" / "plan.html").read_text()
     assert "time budget" in page and "Default: <code>10.0</code>" in page
-    assert "Choices: <code>force</code>, <code>length</code>, <code>risk</code>" in page
+    assert "Choices: <code>tree</code>, <code>local</code>" in page  # --correction (--cost takes a name)
 
 
 def imported_modules() -> set[str]:
