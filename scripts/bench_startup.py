@@ -113,11 +113,24 @@ def plan_process(env: dict[str, str], scene: Path, seconds: float, repeats: int)
 
 
 def ct_scene(env: dict[str, str]) -> Path:
-    """bench_anatomy's CT-sized scene (made once), its field cached by one plan."""
-    from bench_anatomy import make_inputs
+    """bench_anatomy's CT-sized scene (its label map made once; the scene as bench_anatomy makes
+    it), its field cached by one plan."""
+    import numpy as np
+    from bench_anatomy import OBSTACLES, TISSUE, make_inputs
+    from bench_anatomy import OUT as ANATOMY
 
-    scene = Path(make_inputs()["scene"])
+    inputs = make_inputs()
+    scene = OUT / "ct" / "scene.yaml"
+    scene.parent.mkdir(parents=True, exist_ok=True)
+    vec = ",".join
+    direction = np.subtract(inputs["target"], inputs["insertion"])
+    make = cli("scene", "from-segmentation", inputs["image"], "--obstacle-labels", vec(map(str, OBSTACLES)),
+               "--tissue-labels", TISSUE, "--needle-from", str(ANATOMY / "needle.yaml"), "--out", str(scene),
+               f"--insertion={vec(f'{v:.3f}' for v in inputs['insertion'])}",
+               f"--target={vec(f'{v:.3f}' for v in inputs['target'])}",
+               f"--target-direction={vec(f'{v:.4f}' for v in direction)}")
     with tempfile.TemporaryDirectory() as tmp:
+        timed(make, env, tmp)
         timed(cli("plan", str(scene), "--time", "1", "--out", str(Path(tmp) / "p.json")), env, tmp)
     return scene
 
