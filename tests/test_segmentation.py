@@ -16,7 +16,7 @@ from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy import label_map as seg
 from needle_ompl.anatomy.distance_field import DistanceFieldWorld
 from needle_ompl.anatomy.mesh_world import MeshWorld
-from needle_ompl.anatomy.obstacle import SegmentationObstacle
+from needle_ompl.anatomy.obstacle import SegmentationObstacle, _balls_inside
 from needle_ompl.anatomy.surface import surface_mesh
 from needle_ompl.anatomy.tissue import tissue_lookup
 from needle_ompl.driver import planning
@@ -273,3 +273,34 @@ def test_bad_inputs_name_the_file_and_field(images, tmp_path):
     with pytest.raises(InputError) as err:
         seg.read_label_map(tmp_path / "gap")
     assert err.value.field == "ImagePositionPatient" and "evenly" in str(err.value)
+
+
+def test_keeps_clear_from_the_cached_field_agrees_with_the_label_map(images, tmp_path):
+    """Once the field is cached, the target/insertion check answers from the box's cached
+    ``which`` volume; on balls near and across the sphere surfaces it agrees with the exact check
+    on the whole label map (the same image in a folder with no field cache), which agrees with
+    the analytic spheres away from voxel ties."""
+    import shutil
+
+    obj = _scene_dict(images["nii"])
+    scene_mod.from_dict(obj, "spheres.yaml", images["nii"].parent).obstacles[0].volumes()  # cached
+    cached = scene_mod.from_dict(obj, "spheres.yaml", images["nii"].parent).obstacles[0]
+    assert cached._cached_volumes() is not None  # loaded from the cache, nothing built
+    shutil.copy(images["nii"], tmp_path / images["nii"].name)
+    uncached = scene_mod.from_dict(obj, "spheres.yaml", tmp_path).obstacles[0]
+    assert uncached._cached_volumes() is None
+    rng = np.random.default_rng(7)
+    k = rng.integers(0, 3, 300)
+    directions = rng.normal(size=(300, 3))
+    directions /= np.linalg.norm(directions, axis=1)[:, None]
+    points = CENTRES[k] + directions * (RADII[k] + rng.uniform(-3.0, 6.0, 300))[:, None]
+    v = cached._cached_volumes()
+    assert _balls_inside(v["affine"], v["which"].shape, points, 2.0)  # the cached volume answers
+    for radius in (0.5, 2.0):
+        via_field = cached.keeps_clear(points, radius)
+        via_labels = uncached.keeps_clear(points, radius)
+        assert np.array_equal(via_field, via_labels)
+        margin = analytic(points) - radius
+        sure = np.abs(margin) > 2.0 * SPACING.max()
+        assert np.array_equal(via_labels[sure], margin[sure] > 0) and 0 < via_labels.sum() < len(points)
+    assert uncached._cached_volumes() is None  # the label-map check built no field

@@ -109,19 +109,27 @@ class SegmentationObstacle(WorldObstacle):
         field ``sdf`` (float32, mm) with its ``sdf_affine`` (the box, refined on thick-slice
         grids: :mod:`.refine`), or for ``representation: mesh`` the surface ``vertices`` and
         ``faces`` (none where the box holds no obstacle voxel)."""
+        if self._volumes is None and self._cached_volumes() is None:
+            box = self.box()
+            arrays = self._build(box)
+            self.cache.store(self._cache_key(box), arrays, {"image": str(self.path)})
+            self._volumes = {**arrays, "affine": box_affine(self.segmentation.affine, box), "box": box}
+        return self._volumes
+
+    def _cache_key(self, box: Box) -> dict[str, Any]:
+        return {"field": self.segmentation.content, "structures": _key(self.structures),
+                "shape": list(self.segmentation.shape), "affine": _rounded(self.segmentation.affine),
+                "box": [[s.start, s.stop] for s in box], "growth": GROWTH, "refine": ANISOTROPY,
+                "representation": self.representation}
+
+    def _cached_volumes(self) -> dict[str, Any] | None:
+        """:meth:`volumes` when they are loaded or in the field cache (memory-mapped), else None:
+        nothing is built."""
         if self._volumes is None:
             box = self.box()
-            key = {"field": self.segmentation.content, "structures": _key(self.structures),
-                   "shape": list(self.segmentation.shape), "affine": _rounded(self.segmentation.affine),
-                   "box": [[s.start, s.stop] for s in box], "growth": GROWTH, "refine": ANISOTROPY,
-                   "representation": self.representation}
-            hit = self.cache.load(key)
-            if hit is None:
-                arrays = self._build(box)
-                self.cache.store(key, arrays, {"image": str(self.path)})
-            else:
-                arrays = hit[0]
-            self._volumes = {**arrays, "affine": box_affine(self.segmentation.affine, box), "box": box}
+            hit = self.cache.load(self._cache_key(box))
+            if hit is not None:
+                self._volumes = {**hit[0], "affine": box_affine(self.segmentation.affine, box), "box": box}
         return self._volumes
 
     def _build(self, box: Box) -> dict[str, np.ndarray]:
@@ -212,11 +220,20 @@ class SegmentationObstacle(WorldObstacle):
 
     def keeps_clear(self, points: np.ndarray, radius: float) -> np.ndarray:
         """(m,) bool: the ball of ``radius`` around each point meets none of the structures'
-        voxels (:mod:`.ball_voxels`: exact against the voxels, no distance field built)."""
+        voxels (:mod:`.ball_voxels`: exact against the voxels, no distance field built).
+
+        With the field cached and every ball inside its box, the box's cached ``which`` volume
+        (every obstacle voxel of the box, as the label layers hold them) answers, and the label
+        map is not read (on a CT-sized image, reading it cost a cached plan about 1 s)."""
         from .ball_voxels import balls_clear
 
+        points = np.asarray(points, float).reshape(-1, 3)
+        v = self._cached_volumes()
+        if v is not None and _balls_inside(v["affine"], np.shape(v["which"]), points, radius):
+            return balls_clear(np.asarray(v["which"]), v["affine"], np.arange(1, len(self.structures) + 1),
+                               points, radius)
         seg = self.segmentation
-        ok = np.ones(np.asarray(points).reshape(-1, 3).shape[0], bool)
+        ok = np.ones(points.shape[0], bool)
         for layer in sorted({s.layer for s in self.structures}):
             data = np.asarray(seg.layer(layer, None))
             mine = [s for s in self.structures if s.layer == layer]
@@ -241,6 +258,15 @@ class SegmentationObstacle(WorldObstacle):
             out["label_names"] = self.label_names
         out["representation"] = self.representation
         return out
+
+
+def _balls_inside(affine: np.ndarray, shape: tuple[int, ...], points: np.ndarray, radius: float) -> bool:
+    """Whether every ball of ``radius`` (mm) around the world points lies within the centres of
+    the voxel grid (``affine``, ``shape``), a voxel's spacing to spare."""
+    inv = np.linalg.inv(np.asarray(affine, float))
+    reach = radius * np.linalg.norm(inv[:3, :3], axis=1) + 1.0  # index half-extent per axis
+    u = points @ inv[:3, :3].T + inv[:3, 3]
+    return bool(np.all(u - reach >= 0.0) and np.all(u + reach <= np.asarray(shape, float) - 1.0))
 
 
 def _world(ob: SegmentationObstacle, v: dict[str, Any]) -> CollisionWorld:
