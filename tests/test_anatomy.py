@@ -172,7 +172,7 @@ def test_cropped_field_equals_the_full_field_and_plans_stay_inside(inputs, tmp_p
     np.testing.assert_allclose(sdf[exact], full[exact], atol=1e-4)
     assert (sdf[~exact] >= GROWTH - 1e-4).all()
     # a plan never needs a point outside the box
-    res = planning.plan(scene, "force", "rgrrt", 2.0, seed=1)
+    res = planning.plan(scene, "force", "rgrrt", seed=1, iterations=20_000)
     assert res.solved
     pts = res.path.sample(0.2).points
     inv = np.linalg.inv(v["affine"])

@@ -73,7 +73,7 @@ def phantom_plan(tmp_path_factory):
     r = cli("scene", "lung-phantom", "--seed", 0, "--out", folder)
     assert r.returncode == 0, r.stderr
     out = folder / "plan.json"
-    r = cli("plan", folder / "scene.yaml", "--time", 2, "--out", out)
+    r = cli("plan", folder / "scene.yaml", "--iterations", 20_000, "--out", out)
     assert r.returncode == 0, r.stderr
     return folder, json.loads(out.read_text()), r.stdout
 

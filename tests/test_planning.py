@@ -25,8 +25,9 @@ def cli(*args, **kw):
     return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, **kw)
 
 
-def plan_dict(scene, objective="force", planner="rgrrt", t=1.5, seed=3):
-    return planning.plan_to_dict(planning.plan(scene, objective, planner, t, seed))
+def plan_dict(scene, objective="force", seed=3, iterations=20_000):
+    """An RG-RRT plan from a budget in iterations: the same plan on a loaded machine."""
+    return planning.plan_to_dict(planning.plan(scene, objective, "rgrrt", seed=seed, iterations=iterations))
 
 
 @pytest.mark.parametrize("objective", ["force", "length"])
@@ -48,11 +49,9 @@ def test_default_scene_plans_meet_the_contract(objective):
 @pytest.mark.parametrize("seed", [0, 2, 5])
 def test_random_sphere_scenes(seed):
     scene = random_spheres_scene(seed)
-    plan = plan_dict(scene, "force", t=2.0, seed=seed)
-    if plan["solved"]:
-        check_plan(plan, scene.to_dict())
-    else:
-        pytest.skip(f"scene {seed} not solved in 2 s")
+    plan = plan_dict(scene, "force", seed=seed)
+    assert plan["solved"]
+    check_plan(plan, scene.to_dict())
 
 
 @pytest.mark.parametrize("planner", ["ompl-rrt", "ompl-est", "ompl-kpiece"])
