@@ -3,6 +3,9 @@
 A module-scoped fixture is built once per worker that runs a test using it: the tests of a
 module that use one of its module-scoped fixtures (a plan, a written scene, a browser) are one
 ``xdist_group``, so one worker builds it, once; the module's other tests go to any worker.
+xdist hands out the groups first (largest first), then the single tests in collection order:
+the single tests marked ``slow`` are moved to the front of that order, so that no long test
+starts last while the other worker sits idle.
 """
 
 from __future__ import annotations
@@ -10,12 +13,19 @@ from __future__ import annotations
 import pytest
 
 
+def _uses_a_module_fixture(item: pytest.Item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(d.scope == "module" for defs in info.name2fixturedefs.values() for d in defs)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        info = getattr(item, "_fixtureinfo", None)
-        if info is None:
-            continue
-        module = item.nodeid.split("::", 1)[0]
-        shared = any(d.scope == "module" for defs in info.name2fixturedefs.values() for d in defs)
-        if shared and item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(module))
+        if _uses_a_module_fixture(item) and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
+    # a stable sort: the grouped tests keep their order (their module fixture is built once)
+    def slow_single(it: pytest.Item) -> bool:
+        return it.get_closest_marker("slow") is not None and it.get_closest_marker("xdist_group") is None
+
+    items.sort(key=lambda it: not slow_single(it))

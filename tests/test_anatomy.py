@@ -99,6 +99,7 @@ def from_segmentation(inputs, kind: str, out: Path, *extra) -> subprocess.Comple
 
 
 @pytest.mark.parametrize("kind", ["seg", "folder", "labels"])
+@pytest.mark.slow
 def test_structures_by_name_land_where_the_spheres_are(inputs, kind, tmp_path):
     out = tmp_path / "s.yaml"
     r = from_segmentation(inputs, kind, out)
@@ -132,6 +133,7 @@ def test_overlapping_layers_are_all_honoured(inputs, tmp_path):
     assert art.segmentation.structures[1].colour == pytest.approx((0.1, 0.2, 0.8))
 
 
+@pytest.mark.slow
 def test_names_from_a_slicer_colour_table(inputs, tmp_path):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", inputs["labels"], "--label-names", inputs["ctbl"],
@@ -157,6 +159,7 @@ def full_field(mask: np.ndarray) -> np.ndarray:
     return np.where(mask, c - d_in, d_out - c)
 
 
+@pytest.mark.slow
 def test_cropped_field_equals_the_full_field_and_plans_stay_inside(inputs, tmp_path):
     out = tmp_path / "s.yaml"
     assert from_segmentation(inputs, "seg", out, "--max-length", 62).returncode == 0
@@ -181,6 +184,7 @@ def test_cropped_field_equals_the_full_field_and_plans_stay_inside(inputs, tmp_p
     assert analytic(pts).min() >= scene.needle.tube_radius - SPACING.max() / 2
 
 
+@pytest.mark.slow
 def test_field_cache_is_reused_and_rebuilt_when_the_image_changes(inputs, tmp_path):
     image = tmp_path / "labels.nii.gz"
     image.write_bytes(inputs["labels"].read_bytes())
@@ -212,6 +216,7 @@ def test_field_cache_is_reused_and_rebuilt_when_the_image_changes(inputs, tmp_pa
     assert counts["built"] == before["built"]
 
 
+@pytest.mark.slow
 def test_unwritable_cache_folder_keeps_the_field_in_memory(inputs, tmp_path):
     for key in ("labels", "names"):
         (tmp_path / inputs[key].name).write_bytes(inputs[key].read_bytes())
@@ -229,6 +234,7 @@ def test_unwritable_cache_folder_keeps_the_field_in_memory(inputs, tmp_path):
 
 
 @pytest.mark.parametrize("option", ["--insertion", "--target", "--target-direction", "--insertion-normal"])
+@pytest.mark.slow
 def test_negative_values_parse_in_every_vector_option(inputs, tmp_path, option):
     out = tmp_path / "s.yaml"
     values = {"--insertion": "-0.0,-0.5,-26", "--target": "2,-6,34", "--target-direction": "-0.01,-0.01,1",
@@ -256,6 +262,7 @@ def one_line_error(r: subprocess.CompletedProcess, *words: str) -> None:
         assert w in lines[0], lines[0]
 
 
+@pytest.mark.slow
 def test_bad_inputs_exit_2_with_one_line_and_write_nothing(inputs, tmp_path):
     out = tmp_path / "s.yaml"
     base = ["--target", "2,-6,34", "--insertion", "0,0,-26", "--max-length", "90", "--out", out]
@@ -331,6 +338,7 @@ def test_scene_file_errors_name_the_field(inputs, tmp_path):
     assert err.value.field == "tissue[0].labels"
 
 
+@pytest.mark.slow
 def test_a_dicom_folder_is_told_apart_by_content(inputs, tmp_path):
     """Slices without a .dcm suffix are still a DICOM series (a label map), not a mask folder."""
     from needle_ompl.anatomy.dicom_series import write_dicom_series

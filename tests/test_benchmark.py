@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_bench_command_writes_database_with_extra_columns(tmp_path):
     r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "bench", str(ROOT / "scenes/default.yaml"),
                         "--planners", "rgrrt,ompl-rrt,ompl-est,ompl-kpiece", "--runs", "2", "--time", "0.6",

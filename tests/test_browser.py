@@ -202,6 +202,7 @@ def check_viewer(pg, out: Path) -> None:
     assert pg.errors == []
 
 
+@pytest.mark.slow
 def test_live_viewer_shows_the_coloured_needle(page, live_url, tmp_path):
     assert live_url.startswith("http://127.0.0.1:")
     page.goto(live_url)
@@ -210,6 +211,7 @@ def test_live_viewer_shows_the_coloured_needle(page, live_url, tmp_path):
     page.wait_for_function("() => viewer.connection && viewer.connection.readyState === 1")
 
 
+@pytest.mark.slow
 def test_static_html_works_from_file_without_a_server(page, static_html, tmp_path):
     requests: list[str] = []
     page.on("request", lambda req: requests.append(req.url))
@@ -218,6 +220,7 @@ def test_static_html_works_from_file_without_a_server(page, static_html, tmp_pat
     assert requests and all(u.startswith(("file:", "data:", "blob:")) for u in requests), requests
 
 
+@pytest.mark.slow
 def test_a_skin_scene_shows_its_skin_and_where_each_alternative_enters(page, tmp_path):
     """test_skin's synthetic body entered within 50 mm of a mark, two alternatives: the skin
     (translucent, seen: hiding it changes the picture), a disc per entry, no insertion ball."""

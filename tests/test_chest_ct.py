@@ -211,6 +211,7 @@ def _labels_at(layers, inv, layer, points):
     return layers[layer][idx[:, 0], idx[:, 1], idx[:, 2]]
 
 
+@pytest.mark.slow
 def test_generated_scene_is_the_shipped_one_and_loads(generated):
     text = (generated / chest_ct.SCENE_NAME).read_text()
     assert yaml.safe_load(text) == yaml.safe_load(SHIPPED.read_text())
@@ -270,6 +271,7 @@ def test_insertion_patch_lies_between_ribs_and_target_inside_a_lung(generated):
     assert _labels_at(layers, inv, value["vessels"][0], t[None])[0] != value["vessels"][1]
 
 
+@pytest.mark.slow
 def test_chest_ct_scene_plans_and_its_plans_keep_out_of_obstacle_voxels(generated):
     scene = scene_mod.load(generated / chest_ct.SCENE_NAME)
     raw, layers, inv = _raw_lookup(generated / chest_ct.SEG_NAME)

@@ -34,6 +34,7 @@ def test_help_loads_no_numerical_library():
 
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))
+@pytest.mark.slow
 def test_every_command_has_its_options(name):
     r = subprocess.run([*CLI, name, "--help"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

@@ -78,6 +78,7 @@ def phantom_plan(tmp_path_factory):
     return folder, json.loads(out.read_text()), r.stdout
 
 
+@pytest.mark.slow
 def test_plan_command_writes_and_prints_the_closest_approaches(phantom_plan):
     folder, plan, stdout = phantom_plan
     scene = load_scene(folder / "scene.yaml")
@@ -100,6 +101,7 @@ def test_plan_command_writes_and_prints_the_closest_approaches(phantom_plan):
     assert read_export(folder / "plan.json").length == pytest.approx(plan["length"])
 
 
+@pytest.mark.slow
 def test_structure_distances_are_the_minimum_over_every_voxel_centre(phantom_plan):
     folder, plan, _ = phantom_plan
     names = label_values(folder)

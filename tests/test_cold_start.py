@@ -50,6 +50,7 @@ print(json.dumps({"before": before, "setup": after_setup, "solve": after_solve, 
     (str(ROOT / "scenes" / "lung_phantom" / "scene.yaml"), "rgrrt",
      {"nearest_reachable", "backward_arc", "field_arc_free", "field_clearance"}),
 ])
+@pytest.mark.slow
 def test_setup_loads_every_kernel_the_search_runs(which, planner, used):
     r = subprocess.run([sys.executable, "-c", PROBE, which, planner], capture_output=True, text=True,
                        timeout=300)

@@ -33,6 +33,7 @@ def _study(folder: Path, *args: str, **kw) -> subprocess.CompletedProcess:
                           text=True, timeout=kw.get("timeout", 300))
 
 
+@pytest.mark.slow
 def test_study_summary_matches_an_independent_recount(tmp_path):
     out = tmp_path / "study"
     res = _study(out, "spheres", "--envs", "3", "--time", "0.5", "--workers", "2")
@@ -82,6 +83,7 @@ def test_study_summary_matches_an_independent_recount(tmp_path):
     assert json.loads((out / "summary.json").read_text())["force_ratio"] == summary["force_ratio"]
 
 
+@pytest.mark.slow
 def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     out = tmp_path / "study"
     args = [*CLI, "experiment", "spheres", "--envs", "4", "--time", "0.4", "--workers", "1",
@@ -106,6 +108,7 @@ def test_killed_study_resumes_without_loss_or_duplicates(tmp_path):
     assert len(keys) == len(set(keys)) == 8
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_runs_and_exits_130(tmp_path):
     out = tmp_path / "study"
     args = [*CLI, "experiment", "spheres", "--envs", "5", "--time", "0.5", "--workers", "1",
@@ -121,6 +124,7 @@ def test_ctrl_c_keeps_finished_runs_and_exits_130(tmp_path):
     assert all(r["stats"]["wall_time"] >= 0.5 for r in recs)  # only whole runs are recorded
 
 
+@pytest.mark.slow
 def test_study_on_a_dask_local_cluster(tmp_path):
     from distributed import LocalCluster
 
@@ -146,6 +150,7 @@ def test_bad_study_options_fail_in_one_line(tmp_path, args, field):
     assert not (tmp_path / "s" / RESULTS).exists()
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_different_study(tmp_path):
     out = tmp_path / "s"
     assert _study(out, "spheres", "--envs", "1", "--time", "0.2", "--workers", "1").returncode == 0

@@ -33,6 +33,7 @@ def patch_scene(**insertion) -> dict:
 
 
 @pytest.mark.parametrize("planner, budget", [("rgrrt", 1.5), ("ompl-rrt", 8.0)])
+@pytest.mark.slow
 def test_plan_enters_on_the_patch_away_from_a_blocked_centre(planner, budget):
     # the blocker sits over the patch centre, so no admissible entry there: the plan must use
     # the rest of the disc

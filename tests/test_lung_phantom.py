@@ -19,6 +19,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "scenes" / "lung_phantom"
 SHIPPED_SEED = 1
 
 
+@pytest.mark.slow
 def test_shipped_phantom_is_what_its_seed_generates():
     data, affine, scene = lp.lung_phantom(SHIPPED_SEED)
     image = seg.read_label_map(SHIPPED / lp.IMAGE_NAME)
@@ -33,6 +34,7 @@ def test_shipped_phantom_is_what_its_seed_generates():
     assert 14.0 <= diameter <= 21.0
 
 
+@pytest.mark.slow
 def test_shipped_phantom_plans_around_vessels():
     scene = scene_mod.load(SHIPPED / "scene.yaml")
     world = world_for(scene.obstacles)

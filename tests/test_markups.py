@@ -178,6 +178,7 @@ def from_segmentation(phantom: Path, out: Path, *flags: str) -> int:
                  "--obstacle-labels", "rib,airway,artery,vein,mediastinum", *flags, "--out", str(out)])
 
 
+@pytest.mark.slow
 def test_cli_takes_markups_points_in_any_format(phantom, tmp_path, capsys):
     files = same_point_files(tmp_path)
     runs = [("--insertion", f"{files['lps.mrk.json']}#entry", "--target", f"{files['ras.fcsv']}#1"),

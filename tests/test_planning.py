@@ -47,6 +47,7 @@ def test_default_scene_plans_meet_the_contract(objective):
 
 
 @pytest.mark.parametrize("seed", [0, 2, 5])
+@pytest.mark.slow
 def test_random_sphere_scenes(seed):
     scene = random_spheres_scene(seed)
     plan = plan_dict(scene, "force", seed=seed)
@@ -55,6 +56,7 @@ def test_random_sphere_scenes(seed):
 
 
 @pytest.mark.parametrize("planner", ["ompl-rrt", "ompl-est", "ompl-kpiece"])
+@pytest.mark.slow
 def test_ompl_planners_meet_the_contract(planner, tmp_path):
     r = cli("plan", DEFAULT, "--planner", planner, "--time", 3, "--seed", 1, "--out", tmp_path / "p.json")
     assert r.returncode == 0, r.stderr
@@ -71,6 +73,7 @@ def test_force_and_length_planners_share_the_first_solution():
     assert b.trace[0].sampled_cost == b.stats["first_solution"]["length"]
 
 
+@pytest.mark.slow
 def test_same_seed_same_plan(tmp_path):
     outs = []
     for i in range(2):
@@ -103,6 +106,7 @@ def blocked_scene(tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_unsolved_run_writes_unsolved_plan_and_distinct_exit(tmp_path):
     r = cli("plan", blocked_scene(tmp_path), "--time", 0.5, "--out", tmp_path / "p.json")
     assert r.returncode == 3
@@ -137,6 +141,7 @@ def _scene_with(tmp_path, **changes):
     ({"force_model": "nonsense"}, "force_model"),
     ({"needle.max_length": 50.0}, "needle.max_length"),
 ])
+@pytest.mark.slow
 def test_invalid_scenes_are_rejected_with_one_line(tmp_path, changes, field):
     r = cli("plan", _scene_with(tmp_path, **changes), "--time", 0.2, "--out", tmp_path / "p.json")
     assert r.returncode == 2
@@ -146,6 +151,7 @@ def test_invalid_scenes_are_rejected_with_one_line(tmp_path, changes, field):
     assert not (tmp_path / "p.json").exists()
 
 
+@pytest.mark.slow
 def test_missing_and_malformed_scene_files(tmp_path):
     r = cli("plan", tmp_path / "none.yaml")
     assert r.returncode == 2 and "none.yaml" in r.stderr and r.stdout == ""
@@ -154,6 +160,7 @@ def test_missing_and_malformed_scene_files(tmp_path):
     assert r.returncode == 2 and "m.yaml" in r.stderr
 
 
+@pytest.mark.slow
 def test_force_command_reads_a_plan(tmp_path):
     out = tmp_path / "p.json"
     assert cli("plan", DEFAULT, "--time", 0.5, "--out", out).returncode == 0
@@ -164,6 +171,7 @@ def test_force_command_reads_a_plan(tmp_path):
     assert np.isfinite(plan["insertion_force"])
 
 
+@pytest.mark.slow
 def test_plan_can_carry_its_search_tree(tmp_path):
     out = tmp_path / "tree.json"
     r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "plan", str(ROOT / "scenes/default.yaml"),

@@ -30,6 +30,7 @@ def plan_files(tmp_path_factory) -> list[Path]:
     return out
 
 
+@pytest.mark.slow
 def test_plot_writes_png_and_pdf_of_every_figure(plan_files, tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["plot", *map(str, plan_files), "--out", str(out), "--prefix", "plot_"]) == 0
@@ -63,6 +64,7 @@ def test_figures_show_what_they_claim(plan_files):
     assert len(top.collections) == len(views)
 
 
+@pytest.mark.slow
 def test_plot_without_trace_or_scene(plan_files, tmp_path, capsys):
     plan = json.loads(plan_files[0].read_text())
     plan["trace"] = []

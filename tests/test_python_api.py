@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from needle_ompl import force
 from needle_ompl.params import from_dict as params_from_dict
 from needle_ompl.path import NeedlePath
@@ -33,6 +35,7 @@ def readme_example() -> str:
     return match.group(1)
 
 
+@pytest.mark.slow
 def test_readme_example_plans_evaluates_writes_and_exits_clean(tmp_path):
     (tmp_path / "scenes").symlink_to(ROOT / "scenes")
     script = tmp_path / "example.py"

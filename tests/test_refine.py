@@ -69,6 +69,7 @@ def sphere_plans():
     return out
 
 
+@pytest.mark.slow
 def test_in_loop_refinement_lowers_the_cost_and_records_it(sphere_plans):
     for scene, _, result in sphere_plans:
         plan = planning.plan_to_dict(result)
@@ -130,6 +131,7 @@ def reconnected(problem: NeedleProblem, tip: tuple[np.ndarray, np.ndarray],
                       np.array([s[2] for s in full]), base_p, base_R)
 
 
+@pytest.mark.slow
 def test_no_perturbation_of_a_refined_plan_lowers_its_cost(sphere_plans):
     """Each plan refined until its rounds converge (the planner's budget may end its polishing
     midway; no remeshed passes, which only lower a converged plan further): every parameter of
@@ -169,6 +171,7 @@ def free_scene(target, direction, model="shear-double") -> Scene:
 
 
 @pytest.mark.parametrize("model", ["shear-double", "force-single"])
+@pytest.mark.slow
 def test_obstacle_free_refinements_from_different_plans_agree(model):
     """A target pose off the straight line, no obstacles: plans found with different seeds
     (different shapes and costs) refine until converged to the same cost within 0.5 % (with
@@ -240,15 +243,17 @@ def cli(*args):
     return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     scene = random_spheres_scene(1007)
     scene_file = tmp_path / "s.json"
     scene_file.write_text(json.dumps(scene.to_dict()))
     raw = tmp_path / "raw.json"
-    r = cli("plan", scene_file, "--time", 0.2, "--no-refine", "--out", raw)
+    r = cli("plan", scene_file, "--iterations", 10_000, "--no-refine", "--out", raw)  # the same raw plan
     assert r.returncode == 0, r.stderr
     out = tmp_path / "sub" / "refined.json"
-    r = cli("refine", raw, "--time", 0.5, "--out", out)
+    r = cli("refine", raw, "--time", 2, "--out", out)  # refine has no budget but seconds: room for a round
+    # on a loaded machine (0.5 s there sometimes ended before its first round, no gain)
     assert r.returncode == 0, r.stderr
     before, after = json.loads(raw.read_text()), json.loads(out.read_text())
     assert after["refinement"]["before"] == pytest.approx(before["max_force"])
@@ -268,6 +273,7 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     check_plan(converged[0], scene.to_dict())
 
 
+@pytest.mark.slow
 def test_refine_command_rejects_bad_input(tmp_path):
     scene = random_spheres_scene(1007)
     scene_file = tmp_path / "s.json"

@@ -33,6 +33,7 @@ def brute_force(tree: Tree, q, key_max, kappa_max, depth_max, free_root=False, c
 
 @pytest.mark.parametrize("free_root, cone", [(False, None), (True, None),
                                              (True, (np.array([0.6, 0.0, 0.8]), 0.5))])
+@pytest.mark.slow
 def test_nearest_reachable_matches_brute_force_on_random_trees(free_root, cone):
     rng = np.random.default_rng(3)
     low, high = np.array([-40.0, -40.0, -5.0]), np.array([40.0, 40.0, 135.0])

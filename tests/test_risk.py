@@ -67,6 +67,7 @@ def test_zero_noise_gives_the_plans_own_bottleneck(planned, capsys):
     assert block["p_contact"] == 0.0 and block["target_error_q90"] < 1e-6
 
 
+@pytest.mark.slow
 def test_risk_runs_the_executions_of_simulate(planned, tmp_path, capsys):
     """``risk --seed 7`` and ``simulate --plan --seed 7`` with the same noise and controller
     execute the same runs: the same statistics from their peaks and errors."""
@@ -124,6 +125,7 @@ def test_a_plan_whose_scene_is_missing_or_different_is_refused(planned, tmp_path
     assert "f_shear_log_sd" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_simulate_checks_its_plan_before_making_the_folder(planned, tmp_path, capsys):
     bad = tmp_path / "truncated.json"
     bad.write_text(planned.read_text()[:200])
@@ -151,6 +153,7 @@ def test_the_viewer_legend_names_the_risk_block():
     assert plain != with_risk
 
 
+@pytest.mark.slow
 def test_experiment_takes_the_risk_objective_as_a_third_arm(tmp_path):
     out = tmp_path / "study"
     assert main(["experiment", "scene", str(SCENE), "--runs", "1", "--time", "0.3", "--risk",

@@ -70,6 +70,7 @@ def images(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+@pytest.mark.slow
 def test_nifti_and_nrrd_import_to_the_same_world_positions(images):
     maps = {k: seg.read_label_map(p) for k, p in images.items()}
     import nrrd
@@ -159,6 +160,7 @@ def _scene_dict(image: Path, representation: str = "distance_field") -> dict:
 
 
 @pytest.mark.parametrize(("kind", "representation"), [("nii", "distance_field"), ("lps", "mesh")])
+@pytest.mark.slow
 def test_plan_keeps_clearance_from_the_analytic_spheres(images, kind, representation):
     scene = scene_mod.from_dict(_scene_dict(images[kind], representation), "spheres.yaml",
                                 images[kind].parent)
@@ -188,6 +190,7 @@ def test_scene_round_trip_and_tissue_lookup(images, tmp_path):
     assert lookup.tissue_at(probe).tolist() == [-1, -1, -1, 0, -1]
 
 
+@pytest.mark.slow
 def test_cli_from_segmentation_writes_a_plannable_scene(images, tmp_path):
     out = tmp_path / "cli.yaml"
 

@@ -73,6 +73,7 @@ def _bench_runs(seed: int, n: int, log_sd: float, truth: params.ForceParams):
     return [simulate_run(truth, cfg, rng, f"gel_{i:03d}") for i in range(n)]
 
 
+@pytest.mark.slow
 def test_recovers_a_known_log_sd_from_35_bench_runs():
     """Known force model, thresholds drawn with log-sd 0.2: the fitted log-sd is within 20 % at
     the paper's 35 runs (median over ten benches: one bench's own sample spread varies by about

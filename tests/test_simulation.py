@@ -133,6 +133,7 @@ def test_a_replanned_completion_costs_what_the_force_model_says(sphere_case):
         assert np.linalg.norm(q - scene.target) < 0.05 + CONE * sum(a.length for a in arcs)
 
 
+@pytest.mark.slow
 def test_executed_curvature_stays_within_the_runs_true_kappa_max(sphere_case):
     _, problem, path = sphere_case
     u = Uncertainty(kappa_sd=0.2, kappa_noise=0.2, phi_sd=0.1, sensor_sd=0.3)
@@ -143,6 +144,7 @@ def test_executed_curvature_stays_within_the_runs_true_kappa_max(sphere_case):
         assert ex.path.curvature.min() >= 0.0
 
 
+@pytest.mark.slow
 def test_the_same_seed_gives_the_same_insertion(sphere_case):
     _, problem, path = sphere_case
     loop = Loop(replan_time=30.0)  # no replan is cut short by the clock
@@ -155,6 +157,7 @@ def test_the_same_seed_gives_the_same_insertion(sphere_case):
     assert not np.array_equal(_segments(a.path)[:5], _segments(c.path)[:5])
 
 
+@pytest.mark.slow
 def test_closing_the_loop_hits_the_target(sphere_case):
     _, problem, path = sphere_case
     closed, opened = [], []
@@ -279,6 +282,7 @@ def _records(folder: Path) -> list[dict]:
 SIM = ["simulate", "spheres", "--envs", "1", "--time", "0.5", "--kappa-sd", "0.15", "--sensor-sd", "0.3"]
 
 
+@pytest.mark.slow
 def test_cli_records_summary_and_viewer(tmp_path):
     out = tmp_path / "sim"
     res = subprocess.run([*CLI, *SIM, "--runs", "3", "--workers", "1", "--out", str(out)],
@@ -310,6 +314,7 @@ def test_cli_records_summary_and_viewer(tmp_path):
     assert res.returncode == 2 and "no finished run 9" in res.stderr
 
 
+@pytest.mark.slow
 def test_killed_simulation_resumes_without_loss_or_duplicates(tmp_path):
     out = tmp_path / "sim"
     args = [*CLI, *SIM, "--runs", "8", "--workers", "1", "--out", str(out)]
@@ -339,6 +344,7 @@ def test_killed_simulation_resumes_without_loss_or_duplicates(tmp_path):
                                                               "--replan-every"),
     (["--runs", "2", "--cost", "length", "--plan", "x.json"], "--plan"),
 ])
+@pytest.mark.slow
 def test_bad_options_exit_2_with_one_line_and_write_nothing(tmp_path, extra, flag):
     out = tmp_path / "sim"
     res = subprocess.run([*CLI, *SIM, *extra, "--out", str(out)], capture_output=True, text=True, timeout=60)

@@ -79,6 +79,7 @@ def planned(folder, tmp_path_factory) -> tuple[Path, list[dict]]:
     return scene, plans
 
 
+@pytest.mark.slow
 def test_the_scene_takes_the_body_mask_and_excludes_the_ribs(planned):
     scene_file, _ = planned
     obj = yaml.safe_load(scene_file.read_text())
@@ -174,6 +175,7 @@ def test_the_depth_field_is_positive_inside_and_zero_on_the_voxel_faces():
     assert abs(depth.clearance(np.array([[14.5, 9.5, 9.5]]))[0]) < 0.05
 
 
+@pytest.mark.slow
 def test_the_target_direction_is_free_by_default(folder, tmp_path):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
@@ -183,6 +185,7 @@ def test_the_target_direction_is_free_by_default(folder, tmp_path):
     assert scene_mod.load(out).target_direction is None
 
 
+@pytest.mark.slow
 def test_with_a_free_arrival_the_force_planner_takes_the_shortest_straight_needle(folder, tmp_path):
     """Every straight needle costs 0: ties go to the shorter plan, so the plan approaches the
     shortest admissible straight line, the distance from the target to the body's boundary
@@ -201,6 +204,7 @@ def test_with_a_free_arrival_the_force_planner_takes_the_shortest_straight_needl
     assert len(zero) > 1 and plan["length"] == pytest.approx(min(zero))  # the shortest tie won
 
 
+@pytest.mark.slow
 def test_the_phantom_plans_from_the_skin(tmp_path):
     phantom = Path(__file__).resolve().parents[1] / "scenes" / "lung_phantom"
     scene = tmp_path / "skin.yaml"
@@ -228,6 +232,7 @@ def test_the_phantom_plans_from_the_skin(tmp_path):
     (["--entry-max-angle", "2"], ["--entry-max-angle"]),
     (["--entry-structure", "skin"], ["--entry-structure", "skin"]),
 ])
+@pytest.mark.slow
 def test_bad_skin_options_exit_2_with_one_line_and_write_nothing(folder, tmp_path, extra, words):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
@@ -238,6 +243,7 @@ def test_bad_skin_options_exit_2_with_one_line_and_write_nothing(folder, tmp_pat
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_target_outside_the_body_is_refused(folder, tmp_path):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target", "0,-70,0",
@@ -245,6 +251,7 @@ def test_a_target_outside_the_body_is_refused(folder, tmp_path):
     assert r.returncode == 2 and "outside the body" in r.stderr and not out.exists()
 
 
+@pytest.mark.slow
 def test_alternatives_need_a_skin_scene(tmp_path):
     default = Path(__file__).resolve().parents[1] / "scenes" / "default.yaml"
     r = cli("plan", default, "--time", "0.2", "--alternatives", "2", "--out", tmp_path / "p.json")
@@ -252,6 +259,7 @@ def test_alternatives_need_a_skin_scene(tmp_path):
     assert not (tmp_path / "p.json").exists()
 
 
+@pytest.mark.slow
 def test_a_target_cone_bounds_the_arrival_direction(folder, tmp_path):
     """--target-direction with --target-max-angle: the plan's last tangent lies within the cone
     (its points, independently), and a cone wide enough admits the straight needle."""

@@ -70,6 +70,7 @@ def test_scenes_follow_the_protocol(protocol):
     (SphereProtocol(insertion_cone=0.15), "rgrrt"),
     (SphereProtocol(trivial="line", depth=90.0), "rgrrt"),
 ])
+@pytest.mark.slow
 def test_plans_honour_the_protocol(protocol, planner):
     solved = 0
     for seed in (2, 3, 5):
@@ -90,6 +91,7 @@ def test_a_free_arrival_lowers_the_force_the_fixed_pose_needs():
     assert cost["free"] < cost["fixed"]  # any plan of the fixed pose is admissible for the free one
 
 
+@pytest.mark.slow
 def test_scene_command_writes_the_protocol_and_rejects_bad_choices(tmp_path):
     out = tmp_path / "s.yaml"
     r = subprocess.run([*CLI, "scene", "random-spheres", "--seed", "4", "--insertion-cone", "0.2",
@@ -109,6 +111,7 @@ def test_scene_command_writes_the_protocol_and_rejects_bad_choices(tmp_path):
         assert not (tmp_path / "x.yaml").exists()
 
 
+@pytest.mark.slow
 def test_a_study_records_its_protocol_and_resume_checks_it(tmp_path):
     cone = SphereProtocol(insertion_cone=0.3)
     study = Study("spheres", 1, 0.2, seed=3, protocol=cone.changes())

@@ -109,6 +109,7 @@ def independent_cost(plan_dict: dict, model: params.ForceParams, h: float = 0.1)
 
 
 @pytest.mark.parametrize("planner", ["rgrrt", "ompl-rrt"])
+@pytest.mark.slow
 def test_plan_cost_uses_the_tissue_it_crosses(layered_scene, planner):
     scene = scene_mod.load(layered_scene)
     result = plan(scene, "force", planner, 2.0 if planner == "rgrrt" else 6.0, seed=3)
@@ -131,6 +132,7 @@ def test_plan_cost_uses_the_tissue_it_crosses(layered_scene, planner):
     assert result.trace[-1].max_force == pytest.approx(body["max_force"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_force_command_reads_per_segment_tissue(layered_scene, tmp_path):
     scene = scene_mod.load(layered_scene)
     result = plan(scene, "force", "rgrrt", 1.0, seed=1)

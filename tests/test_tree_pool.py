@@ -20,6 +20,7 @@ from needle_ompl.tree_pool import PlanSlot
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
 
+@pytest.mark.slow
 def test_a_budget_in_iterations_gives_the_same_plan_for_the_same_seed_and_threads():
     scene = random_spheres_scene(1002)
     for threads in (1, 2, 3):
@@ -42,6 +43,7 @@ def test_a_budget_in_iterations_gives_the_same_plan_for_the_same_seed_and_thread
         check_plan(planning.plan_to_dict(a), scene.to_dict())
 
 
+@pytest.mark.slow
 def test_every_tree_prunes_by_the_cheapest_plan_of_any():
     """Three trees (and the polisher) meet at every slice: at the last meeting each was told
     the same cheapest cost, that of a plan one of them (or the polisher) found, and each
@@ -136,6 +138,7 @@ def cli(*args):
     (("--iterations", "0"), "--iterations"),
     (("--iterations", "100", "--planner", "ompl-est"), "--iterations"),
 ])
+@pytest.mark.slow
 def test_bad_thread_and_iteration_options(tmp_path, args, word):
     scene = tmp_path / "s.json"
     import json
@@ -147,6 +150,7 @@ def test_bad_thread_and_iteration_options(tmp_path, args, word):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_plan_command_with_threads_and_iterations(tmp_path):
     import json
 

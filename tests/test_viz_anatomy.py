@@ -532,6 +532,7 @@ def boundary_faces(body: np.ndarray, spacing: np.ndarray, origin: np.ndarray) ->
     return np.vstack(out)
 
 
+@pytest.mark.slow
 def test_a_skin_scene_draws_its_skin_and_its_entries_a_fixed_entry_scene_does_not(skin_scene, chest):
     scene, plans = skin_scene
     window, built = static.record(skin_views(plans), scene, options=meshcat_scene.ViewOptions(frames=0))

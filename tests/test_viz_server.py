@@ -139,6 +139,7 @@ def websocket_messages(srv: ViewerServer, query: str, quiet: float = 1.0) -> lis
     return asyncio.run(receive())
 
 
+@pytest.mark.slow
 def test_page_carries_the_scene_and_the_websocket_only_what_it_lacks(server):
     import umsgpack
 
@@ -162,6 +163,7 @@ def test_page_carries_the_scene_and_the_websocket_only_what_it_lacks(server):
     assert len(websocket_messages(server, "")) == 2  # meshcat's own page: the full replay
 
 
+@pytest.mark.slow
 def test_a_busy_port_is_an_error_never_another_port(server, plan_file):
     with pytest.raises(ServerError, match="cannot listen"):
         ViewerServer.start(port=server.web_port)
@@ -205,6 +207,7 @@ def server_pid(url: str) -> int:
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "sigkill", "hold"])
+@pytest.mark.slow
 def test_view_command_takes_its_server_down(plan_file, how):
     extra = ("--hold", "2") if how == "hold" else ()
     proc, url = browser.start_view([plan_file], *extra, timeout=120)
@@ -229,6 +232,7 @@ def test_view_command_takes_its_server_down(plan_file, how):
         proc.stderr.close()
 
 
+@pytest.mark.slow
 def test_plan_view_opens_the_viewer_and_ctrl_c_ends_both():
     proc, url = browser.start_cli(["plan", str(DEFAULT), "--time", "0.3", "--view"], timeout=180)
     try:
