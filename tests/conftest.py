@@ -6,11 +6,39 @@ module that use one of its module-scoped fixtures (a plan, a written scene, a br
 xdist hands out the groups first (largest first), then the single tests in collection order:
 the single tests marked ``slow`` are moved to the front of that order, so that no long test
 starts last while the other worker sits idle.
+
+Before the workers start, one child process plans a sphere scene and the lung phantom for a
+few iterations: numba's cache then holds the search's, the collision checks' and refinement's
+kernels (some 25 s to compile on a cold cache), which every worker and every command a test
+runs load instead of each compiling them at the same time (some 2.5 s on a warm cache).
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+WARM_KERNELS = """
+from needle_ompl import planning, scene
+from needle_ompl.scenes.random_spheres import random_spheres_scene
+planning.plan(random_spheres_scene(0), "force", seed=0, iterations=500)
+planning.plan(scene.load("scenes/lung_phantom/scene.yaml"), "force", seed=0, iterations=500)
+"""
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """On the controller of a run on several workers (xdist starts them after this hook)."""
+    config = session.config
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    warm = subprocess.run([sys.executable, "-c", WARM_KERNELS], cwd=ROOT, timeout=900, capture_output=True,
+                          text=True)
+    if warm.returncode != 0:
+        raise pytest.UsageError(f"loading the compiled kernels failed:\n{warm.stderr}")
 
 
 def _uses_a_module_fixture(item: pytest.Item) -> bool:
