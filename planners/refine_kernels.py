@@ -288,7 +288,19 @@ def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_r
     return out
 
 
-@numba.njit(cache=True, error_model="numpy")  # F / c0 with c0 = 0 (a straight plan): inf, no raise
+@numba.njit(cache=True)
+def _divide(x, c):
+    """x / c, and for c = 0 what IEEE division gives (a signed inf, nan for 0 / 0) instead of
+    numba's ZeroDivisionError: the same in the ahead-of-time twin, which has no error model to
+    choose (a straight plan has c0 = 0)."""
+    if c != 0.0:
+        return x / c
+    if x != x or x == 0.0:
+        return math.nan
+    return math.copysign(math.inf, x) * math.copysign(1.0, c)
+
+
+@numba.njit(cache=True)
 def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphere, centers, radii, required,
                  low, high, cap, band_lo, band_hi, kappa_max, max_length, entry_dir, entry_cos,
                  target_axis, target_cos, length_objective, rot_type, norot_type, single, F_p_rot,
@@ -349,10 +361,10 @@ def program_rows(X, last, zb, free_dir, target, R0, counts, starts, lo, hi, sphe
     if length_objective:
         F = np.empty((B, 1))
         for b in range(B):
-            F[b, 0] = total[b] / c0
+            F[b, 0] = _divide(total[b], c0)
     else:
         F = force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_rot, mu_norot, f_c)
         for b in range(B):
             for t in range(F.shape[1]):
-                F[b, t] /= c0
+                F[b, t] = _divide(F[b, t], c0)
     return F, g, pts, seg_p, seg_R, base_p, base_R, margins, clear
