@@ -25,7 +25,6 @@ tissue (mu_rot, mu_norot, f_c) may override the model's constants (heterogeneous
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,7 +32,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .aot import twin
 from .params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION, ForceParams
 
 UNSTARTED = -1.0
@@ -140,17 +138,11 @@ def edge_step(
     return n_rot, n_norot, cost
 
 
-@functools.cache
-def _edge_step():
-    """:func:`edge_step` as Python calls it: its ahead-of-time twin when built (:mod:`.aot`)."""
-    return twin(edge_step)
-
-
 def edge_update(state: tuple[float, float, float], kappa: float, length: float,
                 params: ForceParams, mu_rot: float | None = None, mu_norot: float | None = None,
                 f_c: float | None = None) -> tuple[float, float, float]:
     """:func:`edge_step` with the model's constants (optionally this edge's tissue values)."""
-    return _edge_step()(
+    return edge_step(
         state[0], state[1], state[2], kappa, length, params.kappa_max,
         params.F_p_rot, params.F_p_norot,
         params.mu_rot if mu_rot is None else mu_rot,

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from needle_ompl.aot import twin
 from needle_ompl.force import segment_types
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION
@@ -43,12 +42,7 @@ from needle_ompl.problem import NeedleProblem
 from needle_ompl.regions.skin import INSIDE_SLACK
 from needle_ompl.world.collision import SAFETY_MARGIN
 
-from . import refine_kernels
-
-# refinement calls its kernels from Python: their ahead-of-time twins when built (needle_ompl.aot)
-arc_to_point_raw, arcs_to_point, chain_ends, chain_samples, program_rows = (
-    twin(getattr(refine_kernels, name))
-    for name in ("arc_to_point_raw", "arcs_to_point", "chain_ends", "chain_samples", "program_rows"))
+from .refine_kernels import arc_to_point_raw, arcs_to_point, chain_ends, chain_samples, program_rows
 
 SAMPLE_SPACING = 0.2
 """mm between samples at the input plan's lengths (<= 0.5 mm until a segment grows by 25 %)."""

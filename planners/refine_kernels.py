@@ -291,8 +291,7 @@ def force_terms(kap, ell, rot_type, norot_type, single, F_p_rot, F_p_norot, mu_r
 @numba.njit(cache=True)
 def _divide(x, c):
     """x / c, and for c = 0 what IEEE division gives (a signed inf, nan for 0 / 0) instead of
-    numba's ZeroDivisionError: the same in the ahead-of-time twin, which has no error model to
-    choose (a straight plan has c0 = 0)."""
+    numba's ZeroDivisionError (a straight plan has c0 = 0)."""
     if c != 0.0:
         return x / c
     if x != x or x == 0.0:

@@ -39,22 +39,14 @@ import numpy as np
 from ompl import base as ob
 from ompl import util as ou
 
-from needle_ompl import force
-from needle_ompl.aot import twin
-from needle_ompl.force import UNSTARTED
+from needle_ompl.force import UNSTARTED, edge_step
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.objective import Edge
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.space import Tracks
 from needle_ompl.world.collision import CHECK_SPACING
 
-from . import rgrrt_tree
-from .rgrrt_tree import Tree
-
-# the search calls its kernels from Python: their ahead-of-time twins when built (needle_ompl.aot)
-nearest_reachable = twin(rgrrt_tree.nearest_reachable)
-backward_arc = twin(rgrrt_tree.backward_arc)
-edge_step = twin(force.edge_step)
+from .rgrrt_tree import Tree, backward_arc, nearest_reachable
 
 DEFAULT_STEP = 10.0
 """Longest extension (mm) toward a sampled point."""

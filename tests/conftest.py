@@ -7,35 +7,18 @@ xdist hands out the groups first (largest first), then the single tests in colle
 the single tests marked ``slow`` are moved to the front of that order, so that no long test
 starts last while the other worker sits idle.
 
-Before the workers start, ``needle-ompl warm`` runs unless the planner's ahead-of-time twins are
-built and fresh (scripts/setup.sh runs it after any source change): every worker and every
-command a test runs then loads compiled kernels instead of each compiling them at the same time.
+The compiled kernels are in numba's cache before the workers start: scripts/setup.sh runs
+``needle-ompl warm`` after any source change, so the workers and the commands the tests run load
+them instead of each compiling them at the same time.
 """
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def pytest_sessionstart(session: pytest.Session) -> None:
-    """On the controller of a run on several workers (xdist starts them after this hook)."""
-    config = session.config
-    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
-        return
-    from needle_ompl import aot
-
-    if aot.built():
-        return
-    warm = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "warm"], cwd=ROOT, timeout=900,
-                          capture_output=True, text=True)
-    if warm.returncode != 0:
-        raise pytest.UsageError(f"loading the compiled kernels failed:\n{warm.stderr}")
 
 
 def _uses_a_module_fixture(item: pytest.Item) -> bool:

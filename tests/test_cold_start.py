@@ -2,15 +2,12 @@
 
 A fresh interpreter sets a problem up the way ``planning.plan`` and ``ompl.tools.Benchmark`` do
 (``ss.setup()`` calls the planners' setup), records which numba specialisations are loaded,
-solves, and checks that the search loaded none besides them. With the planner's kernels'
-ahead-of-time twins built (:mod:`needle_ompl.aot`) those kernels load no numba code at all;
-with the twins off (``NEEDLE_OMPL_NO_AOT=1``) the same holds for numba's cached code.
+solves, and checks that the search loaded none besides them.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBE = """
 import json, sys
 from ompl import base as ob
-from needle_ompl import aot, plugins, scene as scene_mod
+from needle_ompl import plugins, scene as scene_mod
 from needle_ompl.world import collision
 from needle_ompl.anatomy import distance_field
 from needle_ompl.planners import rgrrt_tree
@@ -44,12 +41,10 @@ problem.ss.setup()
 after_setup = {k: len(f.signatures) for k, f in kernels.items()}
 driver.solve(ob.PlannerTerminationCondition(lambda: len(driver.trace) >= 2))
 after_solve = {k: len(f.signatures) for k, f in kernels.items()}
-print(json.dumps({"before": before, "setup": after_setup, "solve": after_solve, "solved": len(driver.trace),
-                  "twins": aot.built()}))
+print(json.dumps({"before": before, "setup": after_setup, "solve": after_solve, "solved": len(driver.trace)}))
 """
 
 
-@pytest.mark.parametrize("twins", [True, False], ids=["twins", "numba"])
 @pytest.mark.parametrize(("which", "planner", "used"), [
     ("spheres", "rgrrt", {"nearest_reachable", "backward_arc", "arc_clear_of_spheres"}),
     ("spheres", "ompl-rrt", {"arc_clear_of_spheres"}),
@@ -57,21 +52,14 @@ print(json.dumps({"before": before, "setup": after_setup, "solve": after_solve, 
      {"nearest_reachable", "backward_arc", "field_arc_free", "field_clearance"}),
 ])
 @pytest.mark.slow
-def test_setup_loads_every_kernel_the_search_runs(which, planner, used, twins):
-    env = {**os.environ, "NEEDLE_OMPL_NO_AOT": "0" if twins else "1"}
+def test_setup_loads_every_kernel_the_search_runs(which, planner, used):
     r = subprocess.run([sys.executable, "-c", PROBE, which, planner], capture_output=True, text=True,
-                       timeout=300, env=env)
+                       timeout=300)
     assert r.returncode == 0, r.stderr
     got = json.loads(r.stdout.strip().splitlines()[-1])
     assert got["solved"] >= 1
     assert got["before"]["nearest_reachable"] == 0, got  # a fresh interpreter (loading a
     # segmentation scene already queries its distance field: the scene check needs it)
-    if twins and not got["twins"]:
-        pytest.skip("the ahead-of-time twins are not built (needle-ompl warm)")
-    assert got["twins"] == twins
-    twinned = {"nearest_reachable", "backward_arc", "arc_clear_of_spheres"} if twins else set()
-    for name in used - twinned:
+    for name in used:
         assert got["setup"][name] >= 1, (name, got)
-    for name in used & twinned:  # Python calls the twin: no numba code is loaded for it
-        assert got["setup"][name] == 0, (name, got)
     assert got["solve"] == got["setup"], got  # nothing new was compiled or loaded while timed

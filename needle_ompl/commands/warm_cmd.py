@@ -1,15 +1,13 @@
-"""`needle-ompl warm`: compile every kernel the commands run, ahead of their first use.
+"""`needle-ompl warm`: compile every kernel the commands run and store it in numba's cache.
 
 A fresh install has no compiled code: the first ``plan`` would spend its setup compiling the
 search's and refinement's kernels (some 10 s of one core), the first ``simulate`` or ``risk``
 the closed loop's, the first segmentation scene the distance field's. This command compiles
-them all once, spread over processes: :data:`JOBS` are independent groups, the largest first,
-run ``--jobs`` at a time in fresh interpreters. The planner's kernels are compiled ahead of
-time into one extension module (:mod:`needle_ompl.aot`: a plan then loads no numba at all);
-the others are run as the commands run them (the same argument types, so the same
-specialisations) and cached by numba beside their source, so every later process loads them in
-milliseconds. Without a C compiler the planner's kernels are cached by numba too
-(:data:`FALLBACK`). ``scripts/setup.sh`` runs this after installing the package.
+them all once, as the commands themselves call them (the same argument types, so the same
+specialisations), spread over processes: :data:`JOBS` are independent groups of kernels,
+the largest first, run ``--jobs`` at a time in fresh interpreters. Each kernel is cached
+beside its source (numba ``cache=True``), so every later process loads it in milliseconds;
+``scripts/setup.sh`` runs this after installing the package.
 """
 
 from __future__ import annotations
@@ -33,13 +31,6 @@ def _problem(scene_file: str, objective: str = "force"):
     from ..problem import NeedleProblem
 
     return NeedleProblem(scene_mod.load(scene_file), objective)
-
-
-def ahead_of_time() -> None:
-    """The planner's kernels' twins (:func:`needle_ompl.aot.build`)."""
-    from .. import aot
-
-    aot.build()
 
 
 def refinement() -> None:
@@ -82,34 +73,24 @@ def segmentation() -> None:
     _problem(SEGMENTATION).warm()
 
 
-JOBS = {"ahead-of-time": ahead_of_time, "closed-loop": closed_loop, "segmentation": segmentation}
-"""Name -> job, the longest first (they are handed out in this order)."""
-
-FALLBACK = {"ahead-of-time": {"refinement": refinement, "search": search}}
-"""Jobs that stand in for a failed one: the same kernels, cached by numba."""
+JOBS = {"refinement": refinement, "closed-loop": closed_loop, "segmentation": segmentation,
+        "search": search}
+"""Name -> job, the longest first (they are handed out in this order; the closed loop plans,
+so the search's kernels are mostly cached by the time their own job runs)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=None, metavar="N",
                         help="processes compiling at once (default: every core)")
-    parser.add_argument("--only", choices=tuple(JOBS) + tuple(k for v in FALLBACK.values() for k in v),
-                        action="append",
+    parser.add_argument("--only", choices=tuple(JOBS), action="append",
                         help="compile this group only (repeatable; default: all)")
 
 
-def _job(name: str):
-    return JOBS.get(name) or next(v[name] for v in FALLBACK.values() if name in v)
-
-
-def _timed(name: str) -> tuple[str, float, float, str | None]:
-    """(name, wall s, CPU s, the error that ended it or None) of one job."""
+def _timed(name: str) -> tuple[str, float, float]:
+    """(name, wall s, CPU s) of one job."""
     t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        _job(name)()
-        error = None
-    except Exception as exc:  # a compiler missing or failing: reported, and FALLBACK runs
-        error = f"{type(exc).__name__}: {exc}".splitlines()[0]
-    return name, time.perf_counter() - t0, time.process_time() - c0, error
+    JOBS[name]()
+    return name, time.perf_counter() - t0, time.process_time() - c0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,23 +100,11 @@ def run(args: argparse.Namespace) -> int:
     names = args.only or list(JOBS)
     t0 = time.perf_counter()
     # a fresh interpreter per job: OMPL's random generator takes one seed per process
-    failed = []
     with ProcessPoolExecutor(min(jobs, len(names)), mp_context=get_context("spawn"),
                              max_tasks_per_child=1) as pool:
-        pending = {pool.submit(_timed, name) for name in names}
-        while pending:
-            done = next(as_completed(pending))
-            pending.remove(done)
-            name, seconds, cpu, error = done.result()
-            print(f"  {name}: {seconds:.1f} s ({cpu:.1f} s CPU)" + (f", failed: {error}" if error else ""),
-                  file=sys.stderr)
-            if error and name in FALLBACK:
-                pending |= {pool.submit(_timed, other) for other in FALLBACK[name]}
-            elif error:
-                failed.append(name)
-    if failed:
-        print(f"needle-ompl warm: error: {', '.join(failed)} failed (above)", file=sys.stderr)
-        return 1
-    print(f"warm: {len(names)} kernel groups compiled in {time.perf_counter() - t0:.1f} s "
+        for done in as_completed([pool.submit(_timed, name) for name in names]):
+            name, seconds, cpu = done.result()
+            print(f"  {name}: {seconds:.1f} s ({cpu:.1f} s CPU)", file=sys.stderr)
+    print(f"warm: {len(names)} kernel groups compiled and cached in {time.perf_counter() - t0:.1f} s "
           f"({min(jobs, len(names))} processes)")
     return 0

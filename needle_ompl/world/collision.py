@@ -9,7 +9,6 @@ and for spheres of radius >= 2 mm it can be at most ~0.01 mm closer than both).
 
 from __future__ import annotations
 
-import functools
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -17,7 +16,6 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from ..aot import twin
 from ..geometry import arc_points
 from .obstacles import Obstacle, Sphere
 
@@ -64,8 +62,8 @@ class SphereWorld(CollisionWorld):
         return d.min(axis=1)
 
     def arc_free(self, p, R, kappa, phi, length, radius, spacing=CHECK_SPACING) -> bool:
-        return _arc_clear()(p, R, kappa, phi, length, radius + SAFETY_MARGIN, spacing, self.centers,
-                            self.radii)
+        return arc_clear_of_spheres(p, R, kappa, phi, length, radius + SAFETY_MARGIN, spacing,
+                                    self.centers, self.radii)
 
     def sphere_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return self.centers, self.radii
@@ -170,9 +168,3 @@ def arc_clear_of_spheres(p, R, kappa, phi, length, radius, spacing, centers, rad
             if dx * dx + dy * dy + dz * dz <= lim * lim:
                 return False
     return True
-
-
-@functools.cache
-def _arc_clear():
-    """:func:`arc_clear_of_spheres` as Python calls it: its ahead-of-time twin when built."""
-    return twin(arc_clear_of_spheres)
