@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -28,10 +29,11 @@ after a BLAS has loaded does not reach it, so the variables alone prove nothing)
 
 def pin_before_loading() -> None:
     """Pin every BLAS to one thread unless the environment says otherwise, and mark it when all
-    are pinned; call it before numpy is first imported."""
+    are pinned and no BLAS is loaded yet (numpy not imported: a caller that runs the CLI in a
+    process that has loaded it, as a test does, still limits its BLAS per call)."""
     for name in PINNED:
         os.environ.setdefault(name, "1")
-    if all(os.environ[name] == "1" for name in PINNED):
+    if all(os.environ[name] == "1" for name in PINNED) and "numpy" not in sys.modules:
         os.environ[MARK] = "1"
 
 
