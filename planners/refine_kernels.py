@@ -28,7 +28,7 @@ import numpy as np
 
 from needle_ompl.force import proximal_force_scalar
 
-from .rgrrt_tree import arc_back_into
+from .rgrrt_tree import arc_back_into, turn_into
 
 
 @numba.njit(cache=True)
@@ -46,17 +46,7 @@ def _tip_frame_into(R0, wx, wy, out):
     if a < 1e-300:
         _copy(R0, out)
         return
-    x, y = wx / a, wy / a
-    c, s = math.cos(a), math.sin(a)
-    C = 1.0 - c
-    L00, L01, L02 = c + x * x * C, x * y * C, y * s
-    L10, L11, L12 = x * y * C, c + y * y * C, -x * s
-    L20, L21, L22 = -y * s, x * s, c
-    for i in range(3):
-        r0, r1, r2 = R0[i, 0], R0[i, 1], R0[i, 2]
-        out[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
-        out[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
-        out[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
+    turn_into(R0, wx / a, wy / a, math.cos(a), math.sin(a), out)
 
 
 @numba.njit(cache=True)

@@ -140,17 +140,22 @@ def arc_back_into(p, R, kappa, phi, u, out_p, out_R):
     dx, dy, dz = lat * c, lat * s, ax
     for i in range(3):
         out_p[i] = p[i] + R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
-    bx, by = -s, c
-    ca, sa = math.cos(a), math.sin(a)
-    C = 1.0 - ca
-    L00, L01, L02 = ca + bx * bx * C, bx * by * C, by * sa
-    L10, L11, L12 = bx * by * C, ca + by * by * C, -bx * sa
-    L20, L21, L22 = -by * sa, bx * sa, ca
+    turn_into(R, -s, c, math.cos(a), math.sin(a), out_R)
+
+
+@numba.njit(cache=True)
+def turn_into(R, x, y, c, s, out):
+    """out = R Rot((x, y, 0), angle) with c, s its cosine and sine: the frame turned about the
+    unit axis (x, y, 0) of its own xy plane (Rodrigues, scalar arithmetic)."""
+    C = 1.0 - c
+    L00, L01, L02 = c + x * x * C, x * y * C, y * s
+    L10, L11, L12 = x * y * C, c + y * y * C, -x * s
+    L20, L21, L22 = -y * s, x * s, c
     for i in range(3):
         r0, r1, r2 = R[i, 0], R[i, 1], R[i, 2]
-        out_R[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
-        out_R[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
-        out_R[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
+        out[i, 0] = r0 * L00 + r1 * L10 + r2 * L20
+        out[i, 1] = r0 * L01 + r1 * L11 + r2 * L21
+        out[i, 2] = r0 * L02 + r1 * L12 + r2 * L22
 
 
 @numba.njit(cache=True)
