@@ -23,12 +23,13 @@ from needle_ompl.problem import NeedleProblem
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 from needle_ompl.simulation.arcs import bevel_angle, merged_segments
 from needle_ompl.simulation.connect import PrefixEnvelope, with_prefix
+from needle_ompl.simulation.controller import Controller, Loop
 from needle_ompl.simulation.correction import pieces
 from needle_ompl.simulation.needle import Uncertainty
 from needle_ompl.simulation.outcome import outcome
 from needle_ompl.simulation.replanner import CONE, Prefix, Replanner
 from needle_ompl.simulation.risk import cvar
-from needle_ompl.simulation.run import Loop, _Insertion, simulate
+from needle_ompl.simulation.run import simulate
 from needle_ompl.simulation.sensing import fit_factor, fit_tip, kabsch, read_sensor, trace
 from needle_ompl.studies.simulations import summarise
 
@@ -175,7 +176,7 @@ def test_a_rejoin_returns_to_the_plan_and_ends_at_its_end(sphere_case):
     """From a tip 0.4 mm off the plan, the rejoined rest of the plan, propagated with the
     geometry module, reaches the plan's end (its target) and keeps clear of every sphere."""
     scene, problem, path = sphere_case
-    ins = _Insertion(problem, path, NOISY, Loop(replan_every=10.0, local=True), 0)
+    ins = Controller(problem, path, NOISY, Loop(replan_every=10.0, local=True), np.random.default_rng(0))
     planned = (ins.pb, ins.Rb)
     pe = ins.pb + 0.4 * ins.Rb[:, 0]
     b, ell = pieces(ins.arcs, ins.left, ins.phi_cmd, ins.started, ins.Rb, bevel_angle)

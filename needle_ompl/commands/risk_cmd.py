@@ -53,9 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args: argparse.Namespace, runs: int):
+    from ..simulation.controller import LOCAL_REPLAN_EVERY, Loop
     from ..simulation.needle import Uncertainty
     from ..simulation.risk import RiskSpec
-    from ..simulation.run import LOCAL_REPLAN_EVERY, Loop
 
     local = args.correction == "local"
     every = args.replan_every if args.replan_every is not None else (LOCAL_REPLAN_EVERY if local else 2.0)

@@ -60,7 +60,7 @@ def simulation_from_args(args: argparse.Namespace):
     scene = {"lung": default_lung_scene()}.get(args.scene, args.scene)
     if scene != SPHERES:
         scene = str(Path(scene).resolve())
-    from ..simulation.run import LOCAL_REPLAN_EVERY
+    from ..simulation.controller import LOCAL_REPLAN_EVERY
 
     protocol = protocol_from_args(args).changes() if scene == SPHERES else None
     if args.time is None and args.plan is None:

@@ -54,9 +54,10 @@ def closed_loop() -> None:
     """The closed loop's kernels: sensing, local correction, tree replanning, outcome."""
     from ..driver import planning
     from ..scene import load
+    from ..simulation.controller import LOCAL_REPLAN_EVERY, Loop
     from ..simulation.needle import Uncertainty
     from ..simulation.outcome import outcome
-    from ..simulation.run import LOCAL_REPLAN_EVERY, Loop, simulate
+    from ..simulation.run import simulate
 
     result = planning.plan(load(SPHERES), "force", "rgrrt", seed=0, refine=False, iterations=2000)
     if result.path is None:

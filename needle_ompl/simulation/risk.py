@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from .controller import Loop
 from .needle import Uncertainty
-from .run import Loop
 
 BOOTSTRAP = 2000
 """Bootstrap resamples of the CVaR interval."""

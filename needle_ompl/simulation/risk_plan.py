@@ -19,9 +19,10 @@ import numpy as np
 
 from ..path import NeedlePath
 from ..problem import NeedleProblem
+from .controller import LOCAL_REPLAN_EVERY, Loop
 from .needle import Uncertainty
 from .risk import cvar
-from .run import LOCAL_REPLAN_EVERY, Loop, simulate
+from .run import simulate
 
 CANDIDATES = 4
 """Most solutions of the search ranked by their executed risk."""

@@ -1,92 +1,22 @@
-"""One simulated insertion, open or closed loop (:func:`simulate`).
+"""One simulated insertion, open or closed loop (:func:`simulate`): the controller
+(:mod:`.controller`) driving the simulated needle and sensor (:mod:`.plant`).
 
-The tip advances in steps of at most ``STEP`` mm (ending on the 0.5 mm grid of depth, at arc
-ends and at replan depths), applying the current arc with the run's true curvature and bevel
-angle (:mod:`.needle`); follow-the-leader, the shaft is the tip's trace. After each step the
-sensor reads the tip (:mod:`.sensing`). Closed loop: every ``replan_every`` mm the controller
-updates its estimate f of the curvature factor and of the tip frame (:mod:`.sensing`), and
-commands kappa / f for a planned kappa; if the tip lies on the plan (within ``ON_PLAN`` mm and rad of the
-dead-reckoned frame) the plan stands; otherwise, with ``Loop.local``, the rest of the plan is
-corrected locally from the estimate (:mod:`.correction`: the smallest force-weighted change of
-its arcs that meets the target), and where that fails (or without ``local``) the replanner
-connects the estimate to its tree (:mod:`.replanner`); if it finds nothing within
-``replan_time`` s the previous plan is kept. Every decision uses the estimate, never the true
-tip: when the plan is used up, the controller estimates the tip once more and, while the target
-lies ahead of that estimate (by more than ``STOP_AHEAD``), continues the last arc by at most
-STEP mm at a time (at most ``EXTEND`` mm in all), stopping where the estimated tip passes the
-target; open loop the estimate is the dead-reckoned plan, so the needle stops at the plan's
-end. The true tip only measures the outcome (:mod:`.outcome`). Three generators drawn from
-``seed`` (needle, sensor, replanner) make a run reproducible and give the open and closed
-loop of one seed the same needle and sensor noise.
+After each commanded step the needle executes it and the sensor reads the tip; the controller
+observes the reading as received (float32, :func:`.sensing.read_sensor`). The true tip only
+measures the outcome (:mod:`.outcome`). The run's generators (:func:`.plant.run_streams`) make it
+reproducible and give the open and closed loop of one seed the same needle and sensor noise.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import time
 from dataclasses import dataclass, field
 
-import numpy as np
-
-from .. import force
 from ..path import NeedlePath
 from ..problem import NeedleProblem
-from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, merged_segments, same_angle
-from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
-from .needle import TrueNeedle, Uncertainty
-from .replanner import CONE, TARGET_CONE, Prefix, Replanner
-from .sensing import WINDOW, SensorNoise, angle_between, fit_factor, fit_tip, model_sd, read_sensor, trace
-
-STEP = 0.5
-"""Longest tip step (mm)."""
-ON_PLAN = 1e-6
-"""mm and rad: an estimate this close to the dead-reckoned frame needs no replan."""
-EXTEND = 10.0
-"""mm the last arc may continue past the plan's end while the tip still approaches the target."""
-MIN_REMAINING = STEP
-"""mm: with less of the plan left, no replan starts."""
-LOCAL_REPLAN_EVERY = 10.0
-"""mm between replans of a locally correcting loop: each correction spends force, so fewer
-trade accuracy for force (the README's risk-accuracy frontier, ``scripts/bench_risk.py``)."""
-LOCAL_GROW_LIMIT = 100
-"""Tree extensions of a locally correcting loop's fallback replan (counted, not timed: the same
-seed gives the same run on any machine, whatever its load; about 10 ms); when they find no
-connection the previous plan is kept. A longer search (2000 extensions) after a failed short
-one connected in 7 of 348 cases (the lung phantom, the chest CT, the default scene and three
-sphere scenes, 100 runs each), left CVaR90 and the target error as they were, and took a
-third to a half of the loop's time."""
-CAPS = (1.0, 1.5, 2.5, math.inf)
-"""Local correction: bottleneck caps tried in turn, in units of the plan's own bottleneck; each
-piece may bend at most cap / n (n: its load), so corrections move to where n is small."""
-CORRECTION_CLEARANCE = 0.5
-"""Share of the needle's clearance a local correction must keep from obstacles (it stays close
-to a plan that kept all of it; the tree replanner keeps all)."""
-STOP_AHEAD = 1e-3
-"""mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
-
-
-@dataclass(frozen=True)
-class Loop:
-    """How the controller runs: replan every ``replan_every`` mm within ``replan_time`` s,
-    or not at all (``open_loop``)."""
-
-    replan_every: float = 2.0
-    replan_time: float = 0.1
-    open_loop: bool = False
-    local: bool = False
-    """Correct the rest of the plan locally (:mod:`.correction`) before searching the tree."""
-
-
-@dataclass
-class Replan:
-    """One replan: insertion depth (mm), wall time (s), outcome ("on plan", "corrected", "new",
-    "kept")."""
-
-    depth: float
-    time: float
-    outcome: str
-    cost: float | None = None
+from .controller import Controller, Loop, Replan
+from .needle import Uncertainty
+from .plant import SimulatedNeedle, run_streams
+from .sensing import as_received
 
 
 @dataclass
@@ -103,230 +33,11 @@ class Execution:
 
 def simulate(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loop, seed: int) -> Execution:
     """Execute ``plan`` on the problem's scene under ``u`` (see the module docstring)."""
-    return _Insertion(problem, plan, u, loop, seed).run()
-
-
-class _Insertion:
-    """One run's state: the true and the believed tip frame, the arcs still to execute, what
-    was commanded and what happened."""
-
-    def __init__(self, problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loop,
-                 seed: int) -> None:
-        self.problem, self.plan, self.u, self.loop = problem, plan, u, loop
-        self.scene = problem.scene
-        g_needle, g_sensor, g_plan = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
-        self.sensor_noise = SensorNoise(g_sensor)
-        self.needle = TrueNeedle(u, self.scene.needle.kappa_max, self.scene.needle.max_length, g_needle)
-        self.replanner = None if loop.open_loop else Replanner(problem, plan, g_plan)
-        self.p, self.R = plan.start_position.copy(), plan.start_rotation.copy()
-        self.pb, self.Rb = self.p.copy(), self.R.copy()
-        self.arcs: list[Arc] = arcs_of_path(plan)
-        self.left = self.arcs[0].length if self.arcs else 0.0
-        self.started = False
-        self.last_arc = self.arcs[0] if self.arcs else Arc(0.0, 0.0, None)
-        self.extended = 0.0
-        self.prefix = Prefix()
-        self.readings = [(self.p.copy(), self.R[:, 2].copy())]
-        self.commanded: list[tuple[float, float, float]] = []
-        self.executed: list[tuple[float, float, float]] = []
-        self.replans: list[Replan] = []
-        self.phi_cmd = self.phi_true = 0.0
-        self.factor = 1.0
-        self.weight = (max(u.sensor_sd, 1e-9) / model_sd(self.scene.needle.kappa_max, u.kappa_noise,
-                                                         u.phi_sd)) ** 2
-        self.depth = 0.0
-        self.next_replan = loop.replan_every
-        P = problem.params
-        self.uniform_tissue = (P.mu_rot, P.mu_norot, P.f_c)
-        """(mu_rot, mu_norot, f_c) the controller assumes where the tissue is uniform; in a
-        tissue field, that at the middle of each commanded step."""
-        self.plan_cost = force.bottleneck_cost(plan.curvature, plan.length, problem.params, plan.tissue)
-        """The plan's nominal bottleneck (mN/mm), the unit of the local correction's caps."""
-
-    def run(self) -> Execution:
-        while self.depth < self.scene.needle.max_length - 1e-9:
-            arc = self._current_arc()
-            if arc is None:
-                break
-            self._step(arc)
-            if self.replanner is not None and self.depth >= self.next_replan - 1e-9:
-                self.next_replan += self.loop.replan_every
-                if self._remaining() >= MIN_REMAINING:
-                    self._replan()
-        steps = np.array(self.executed).reshape(-1, 3)
-        path = NeedlePath(*merged_segments(steps[:, 0], steps[:, 1], steps[:, 2]),
-                          self.plan.start_position, self.plan.start_rotation)
-        return Execution(path, self.needle.factor, self.needle.kappa_max, self.replans, self.factor)
-
-    def _remaining(self) -> float:
-        return self.left + sum(a.length for a in self.arcs[1:])
-
-    def _current_arc(self) -> Arc | None:
-        """The arc to execute next; past the plan's end, the last arc continued (at most EXTEND
-        mm, STEP at a time) while the estimated tip still approaches the target; None when the
-        insertion is over."""
-        if not self.arcs:
-            if self.replanner is not None:
-                self._update_estimate()
-            ahead = float(self.Rb[:, 2] @ (self.scene.target - self.pb))
-            if self.extended >= EXTEND - 1e-9 or ahead <= STOP_AHEAD:
-                return None
-            ell = min(STEP, ahead, EXTEND - self.extended)
-            self.arcs, self.started, self.left = [Arc(self.last_arc.kappa, ell, None)], True, ell
-            self.extended += ell
-        arc = self.arcs[0]
-        self.last_arc = arc
-        if not self.started:
-            if arc.bend is not None and arc.kappa > 0.0:
-                phi = bevel_angle(arc.bend, self.Rb)
-                if not same_angle(phi, self.phi_cmd):
-                    self.phi_cmd, self.phi_true = phi, phi + self.needle.bevel_error()
-            self.started = True
-        return arc
-
-    def _step(self, arc: Arc) -> None:
-        """Advance the tip by one step of ``arc``: true needle, belief, sensor reading."""
-        grid = (math.floor(self.depth / STEP + 1e-9) + 1) * STEP
-        ell = min(self.left, grid - self.depth, self.scene.needle.max_length - self.depth)
-        if self.replanner is not None:
-            ell = min(ell, self.next_replan - self.depth)
-        k_cmd = min(arc.kappa / self.factor, self.scene.needle.kappa_max)
-        k_true = self.needle.curvature(k_cmd, self.depth)
-        if self.problem.tissue is None:
-            tissue = self.uniform_tissue
-        else:
-            mid, _ = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell / 2.0)
-            tissue = tuple(float(x) for x in self.problem.tissue.values(mid[None, :])[0])
-        self.p, self.R = arc_apply(self.p, self.R, k_true, self.phi_true, ell)
-        self.pb, self.Rb = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell)
-        self.prefix.add(k_cmd, ell, tissue)
-        self.commanded.append((k_cmd, self.phi_cmd, ell))
-        self.executed.append((k_true, self.phi_true, ell))
-        self.readings.append(read_sensor(self.p, self.R, self.u.sensor_sd, self.sensor_noise.next()))
-        self.depth += ell
-        self.left -= ell
-        if self.left <= 1e-9:
-            self.arcs = self.arcs[1:]
-            self.started = False
-            self.left = self.arcs[0].length if self.arcs else 0.0
-
-    def _update_estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Estimate the curvature factor and the tip frame from the readings so far."""
-        steps = np.array(self.commanded)
-        self.factor = fit_factor(self.factor, steps, np.array([r[0] for r in self.readings[1:]]),
-                                 self.plan.start_position, self.plan.start_rotation, self.u.sensor_sd)
-        pe, Re = _estimate(steps, self.readings, self.factor, self.plan, self.weight)
-        on_plan = (np.linalg.norm(pe - self.pb) <= ON_PLAN
-                   and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN)
-        self.pb, self.Rb = pe, Re
-        return on_plan
-
-    def _local_correction(self, pe: np.ndarray, Re: np.ndarray,
-                          planned: tuple[np.ndarray, np.ndarray]) -> tuple[list[Arc], bool] | None:
-        """The rest of the plan corrected locally from the estimate, free of obstacles, and
-        whether it meets the target (within TOLERANCE); a correction that does not is returned
-        only if it at least halves the miss. Caps rise in turn (CAPS); at each, a correction
-        to the target that passes an obstacle gives way to one that rejoins the plan ahead
-        (:meth:`_rejoin`). ``planned``: the dead-reckoned frame the rest of the plan starts
-        from. None: nothing usable."""
-        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, Re, bevel_angle)
-        arrival = None if self.problem.free_target_direction else self.problem.target_rotation
-        partial = None
-        for cap in CAPS:
-            found = self._correct(pe, Re, b, ell, self.scene.target, arrival, TARGET_CONE, cap, 0.0)
-            if found is not None and found[1] <= TOLERANCE:
-                arcs = self._free(pe, Re, found[0], ell)
-                arcs = arcs if arcs is not None else self._rejoin(pe, Re, b, ell, planned, cap)
-                if arcs is not None:
-                    return arcs, True
-            elif found is not None and (partial is None or found[1] < partial[1]):
-                partial = found
-        if partial is None or partial[1] > 0.5 * partial[2]:
-            return None
-        arcs = self._free(pe, Re, partial[0], ell)
-        return None if arcs is None else (arcs, False)
-
-    def _correct(self, pe, Re, b, ell, target, arrival, cone: float, cap: float, beyond: float):
-        """:func:`.correction.correct` with this run's reach, loads and cap (x the plan's bottleneck)."""
-        P = self.problem.params
-        reach = self.scene.needle.kappa_max * min(1.0, self.factor)
-        return correct(pe, Re, b, ell, target, arrival, P.F_p_norot, P.mu_norot * P.f_c, reach,
-                       math.sin(cone), cap * self.plan_cost, beyond)
-
-    def _free(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray) -> list[Arc] | None:
-        """The pieces as arcs if they keep CORRECTION_CLEARANCE of the clearance from obstacles."""
-        arcs, frames = as_arcs(pe, Re, b, ell)
-        radius = self.scene.needle.diameter / 2.0 + CORRECTION_CLEARANCE * self.scene.needle.clearance
-        if all(self.replanner.arc_ok(q, Q, a.kappa, math.atan2(by, bx), a.length, radius)
-               for a, (q, Q), (bx, by) in zip(arcs, frames, b, strict=True)):
-            return arcs
-        return None
-
-    def _rejoin(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray,
-                planned: tuple[np.ndarray, np.ndarray], cap: float) -> list[Arc] | None:
-        """Pieces from the estimate that rejoin the plan (position across its tangent within
-        TOLERANCE, tangent within the replanner's CONE) at the end of a piece, the farthest
-        first (the most length to spread the bend over), then the rest of the plan as planned
-        (its first piece shortened by how far along the plan the chain ends); None when no
-        rejoin is free of obstacles within the cap."""
-        p0, R0 = planned
-        b0, _ = pieces(self.arcs, self.left, self.phi_cmd, self.started, R0, bevel_angle)
-        plan_arcs, starts = as_arcs(p0, R0, b0, ell)
-        for k in range(len(ell) - 1, 0, -1):
-            q, Q = starts[k]
-            found = self._correct(pe, Re, b[:k], ell[:k], q, Q, CONE, cap, float(ell[k:].sum()))
-            if found is None or found[1] > TOLERANCE:
-                continue
-            arcs = self._free(pe, Re, found[0], ell[:k])
-            if arcs is not None:
-                end, _, _ = chain_end(pe, Re, found[0], ell[:k])
-                ahead = float((end - q) @ Q[:, 2])  # along the plan: the rest starts that much on
-                rest = plan_arcs[k:]
-                return arcs + [dataclasses.replace(rest[0], length=rest[0].length - ahead)] + rest[1:]
-        return None
-
-    def _adopt(self, arcs: list[Arc], t0: float, outcome: str) -> None:
-        self.arcs, self.started, self.left = arcs, False, arcs[0].length
-        self.replans.append(Replan(self.depth, time.perf_counter() - t0, outcome))
-
-    def _replan(self) -> None:
-        """Estimate factor and tip; keep the plan if the tip is on it, else correct it locally
-        (``Loop.local``) or replan from the estimate."""
-        t0 = time.perf_counter()
-        planned = (self.pb, self.Rb)
-        if self._update_estimate():
-            self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
-            return
-        pe, Re = self.pb, self.Rb
-        local = self._local_correction(pe, Re, planned) if self.loop.local else None
-        if local is not None and local[1]:
-            self._adopt(local[0], t0, "corrected")
-            return
-        if self.loop.local:  # bounded by extensions alone (reproducible)
-            found = self.replanner.replan(pe, Re, self.prefix, self.factor, math.inf, LOCAL_GROW_LIMIT)
-        else:
-            budget = self.loop.replan_time - (time.perf_counter() - t0)
-            found = self.replanner.replan(pe, Re, self.prefix, self.factor, budget)
-        if found is None:
-            if local is not None:  # no connection: the partial correction is the best there is
-                self._adopt(local[0], t0, "corrected")
-            else:
-                self.replans.append(Replan(self.depth, time.perf_counter() - t0, "kept"))
-            return
-        self.arcs, cost = found
-        self.started, self.left = False, self.arcs[0].length
-        self.replans.append(Replan(self.depth, time.perf_counter() - t0, "new", cost))
-
-
-def _estimate(steps: np.ndarray, readings, factor: float, plan: NeedlePath, weight: float):
-    """The tip frame from the chain of the commanded ``steps`` (N, 3) and the readings of the
-    last WINDOW mm (:func:`.sensing.fit_tip`)."""
-    k, phi, ell = (np.ascontiguousarray(steps[:, c]) for c in range(3))
-    chain, R_chain = trace(k, phi, ell, factor, plan.start_position, plan.start_rotation)
-    m, total = 0, 0.0
-    while m < len(steps) and total + ell[-1 - m] <= WINDOW + 1e-9:
-        total += ell[-1 - m]
-        m += 1
-    m = max(m, 1)
-    points = np.vstack([plan.start_position[None, :], chain])[-(m + 1):]
-    return fit_tip(points, R_chain, readings[-(m + 1):], m == len(steps), weight)
+    streams = run_streams(seed)
+    needle = SimulatedNeedle(problem.scene, plan.start_position, plan.start_rotation, u, streams.needle,
+                             streams.sensor)
+    controller = Controller(problem, plan, u, loop, streams.replanner)
+    while (cmd := controller.command()) is not None:
+        needle.execute(cmd)
+        controller.observe(as_received(*needle.read()))
+    return Execution(needle.path(), needle.factor, needle.kappa_max, controller.replans, controller.factor)

@@ -42,17 +42,34 @@ PRIOR_SD = 0.2
 """Prior sd of the curvature factor (relative)."""
 MODEL_FLOOR = 0.02
 """mm: the chain's error with nothing unmodelled (see :func:`model_sd`)."""
+RESOLUTION = 1e-4
+"""mm: a factor step that moves no predicted reading by this much is none (float32 readings,
+7.6e-6 mm at 100 mm, would otherwise move a noise-free fit)."""
 _DF = 1e-3
 
 
-def read_sensor(p: np.ndarray, R: np.ndarray, sd: float, z: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+def raw_reading(p: np.ndarray, R: np.ndarray, sd: float, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One noisy reading (position, unit tangent) of the true tip frame (p, R), from five
-    standard normal draws ``z`` (:class:`SensorNoise`)."""
+    standard normal draws ``z`` (:class:`SensorNoise`), in float64 as the sensor sees it."""
     if sd <= 0.0:
         return p.copy(), R[:, 2].copy()
     t = R[:, 2] + (sd / BASELINE) * (z[3] * R[:, 0] + z[4] * R[:, 1])
-    return p + sd * z[:3], t / math.sqrt(float(t @ t))
+    return p + sd * z[:3], unit(t)
+
+
+def unit(t: np.ndarray) -> np.ndarray:
+    return t / math.sqrt(float(t @ t))
+
+
+def as_received(p: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A reading as the controller receives it: position and tangent in float32 (OpenIGTLink's
+    TRANSFORM), the tangent renormalised in float64."""
+    return p.astype(np.float32).astype(float), unit(t.astype(np.float32).astype(float))
+
+
+def read_sensor(p: np.ndarray, R: np.ndarray, sd: float, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`raw_reading` as received (:func:`as_received`)."""
+    return as_received(*raw_reading(p, R, sd, z))
 
 
 class SensorNoise:
@@ -150,4 +167,6 @@ def fit_factor(factor: float, commanded: np.ndarray, readings: np.ndarray, p0: n
     w = 1.0 / max(sensor_sd, 1e-3) ** 2
     prior = 1.0 / PRIOR_SD**2
     step = -(w * float(J @ (base - readings).ravel()) + prior * (factor - 1.0)) / (w * float(J @ J) + prior)
+    if abs(step) * float(np.abs(J).max(initial=0.0)) < RESOLUTION:
+        return factor
     return float(np.clip(factor + step, *FACTOR_RANGE))

@@ -44,7 +44,7 @@ SUMMARY_FORMAT = "needle-ompl/simulation-summary"
 SPHERES = "spheres"
 """The scene name of the random sphere generator."""
 CORRECTIONS = ("tree", "local")
-"""How the closed loop corrects (:class:`needle_ompl.simulation.run.Loop`): the replanner's tree, or
+"""How the closed loop corrects (:class:`needle_ompl.simulation.controller.Loop`): the tree, or
 locally first."""
 
 
@@ -78,7 +78,7 @@ class Simulation:
         return Uncertainty(self.kappa_sd, self.kappa_noise, self.phi_sd, self.sensor_sd)
 
     def loop(self):
-        from ..simulation.run import Loop
+        from ..simulation.controller import Loop
 
         return Loop(self.replan_every, self.replan_time, self.open_loop,
                     self.correction == "local" or self.cost == "risk")
@@ -228,8 +228,9 @@ def _worker_init() -> None:
     from ..driver.planning import plan
     from ..problem import NeedleProblem
     from ..scenes.random_spheres import random_spheres_scene
+    from ..simulation.controller import Loop
     from ..simulation.needle import Uncertainty
-    from ..simulation.run import Loop, simulate
+    from ..simulation.run import simulate
 
     quiet_worker()
     scene = random_spheres_scene(0)
