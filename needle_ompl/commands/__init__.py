@@ -25,8 +25,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
                            "chest-ct) or derive vessels from a CT"),
     "simulate": ("simulate_cmd", "execute plans under curvature and sensing uncertainty, replanning for "
                  "shaft force from the sensed tip (or open loop); many runs, resumable"),
+    "virtual-needle": ("virtual_needle_cmd", "the simulated needle and tracker behind OpenIGTLink, for "
+                       "steer without hardware (lockstep equals simulate; faults on request)"),
     "warm": ("warm_cmd", "compile every kernel the commands run, in parallel, into numba's cache "
              "(once after installing; scripts/setup.sh runs it)"),
+    "steer": ("steer_cmd", "drive a needle along a plan from a live OpenIGTLink stream (tracker in, robot "
+              "commands out), with the closed loop of simulate"),
     "view": ("view_cmd", "show plans in a 3-D viewer (live in the browser, or a static HTML file)"),
 }
 """Command name -> (module under this package, one-line help)."""

@@ -74,7 +74,8 @@ class Link:
     again after the backoff). ``latest``: devices whose readings are latest-wins (Inbox);
     ``devices``: when given, messages from other devices are skipped as "unknown_device";
     ``reconnect=False``: once the first connection ends the link stays down and ``receive``
-    returns None; ``maxlen``: messages kept waiting at most.
+    returns None; ``maxlen``: messages kept waiting at most; ``inbox``: one shared with another
+    link (``latest`` and ``maxlen`` are then its own), so one consumer waits on both.
     """
 
     #: a client waits ``backoff.initial`` after losing its peer before dialling again
@@ -83,9 +84,9 @@ class Link:
     def __init__(self, opener: Callable[[socket.socket], socket.socket | None], *,
                  latest: Collection[str] = (), devices: Collection[str] | None = None,
                  backoff: Backoff = Backoff(), reconnect: bool = True, maxlen: int = 1024,
-                 name: str = "OpenIGTLink") -> None:
+                 name: str = "OpenIGTLink", inbox: Inbox | None = None) -> None:
         self.name = name
-        self.inbox = Inbox(latest, maxlen)
+        self.inbox = inbox if inbox is not None else Inbox(latest, maxlen)
         self._opener = opener
         self._devices = devices
         self._backoff = backoff
@@ -132,6 +133,13 @@ class Link:
                 return False
             self._sent += len(messages)
             return True
+
+    def drop(self) -> None:
+        """End the current connection (the peer sees it close); the link then reconnects."""
+        with self._send_lock:
+            sock = self._sock
+        if sock is not None:
+            self._drop(sock)
 
     def stats(self) -> LinkStats:
         return LinkStats(self._received, self._sent, dict(self._skipped), self.inbox.superseded,

@@ -14,7 +14,11 @@ Into the project (``--tracker``):
   the needle's direction of insertion (the frame of ``geometry``); the registration
   (ReferenceToRAS) takes it to the scene.
 * POINT or TRANSFORM ``TargetToRAS`` (``--target-device``, optional): a moving target, RAS mm
-  (the first point of a POINT message, or a TRANSFORM's translation).
+  (the first point of a POINT message, or a TRANSFORM's translation); not read yet.
+
+* STRING ``NeedleState`` (from the robot, ``--robot``): JSON (the last command's sequence
+  number, the insertion depth in mm, ``reached`` / ``moving`` / ``holding``), sent when a command
+  is reached, on a hold, and when a connection opens (:mod:`.payloads`).
 
 Out of the project (``--robot``; the tracker's connection when they are one), each control step:
 
@@ -39,3 +43,4 @@ COMMAND = "NeedleCommand"
 PLANNED_PATH = "PlannedPath"
 PREDICTED_TIP = "PredictedTipToRAS"
 STATUS = "NeedleStatus"
+ROBOT_STATE = "NeedleState"

@@ -62,6 +62,10 @@ class Inbox:
                 del self._waiting_latest[item.header.device]
             return item
 
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
     def close(self) -> None:
         """Wake every waiting consumer; later gets return what is left, then None at once."""
         with self._ready:

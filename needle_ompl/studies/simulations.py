@@ -182,26 +182,44 @@ def _plan(path: str, kappa_max: float):
 
 
 def run_seed(sim: Simulation, index: int, run: int) -> int:
-    return int(np.random.SeedSequence([sim.seed, index, run]).generate_state(1)[0])
+    return seed_of(sim.seed, index, run)
+
+
+def seed_of(seed: int, index: int, run: int) -> int:
+    """The generator seed of run ``run`` of scene ``index`` of a simulation seeded ``seed``."""
+    return int(np.random.SeedSequence([seed, index, run]).generate_state(1)[0])
 
 
 def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any]:
     """Execute run ``run`` of scene ``index`` and return its record (runs in a worker)."""
-    from ..simulation.outcome import outcome
     from ..simulation.run import simulate
 
     scene = scene_of(sim, index)
     path, planned_cost = _plan(str(plan_file(Path(folder), index)), scene.needle.kappa_max)
     seed = run_seed(sim, index, run)
-    rec: dict[str, Any] = {"format": RECORD_FORMAT, "version": 1, "scene": index, "scene_name": scene.name,
-                           "run": run, "seed": seed, "objective": sim.cost,
-                           "loop": "open" if sim.open_loop else "closed", "planned": path is not None,
-                           "plan_max_force": planned_cost, "f_shear": scene.force_model.f_shear}
     if path is None:
-        return rec
+        return base_record(sim, scene, index, run, seed, False, planned_cost)
     problem = _problem(sim, index)
     t0 = time.perf_counter()
     ex = simulate(problem, path, sim.uncertainty(), sim.loop(), seed)
+    return execution_record(sim, problem, index, run, seed, planned_cost, ex, time.perf_counter() - t0)
+
+
+def base_record(sim: Simulation, scene, index: int, run: int, seed: int, planned: bool,
+                planned_cost: float | None) -> dict[str, Any]:
+    return {"format": RECORD_FORMAT, "version": 1, "scene": index, "scene_name": scene.name,
+            "run": run, "seed": seed, "objective": sim.cost,
+            "loop": "open" if sim.open_loop else "closed", "planned": planned,
+            "plan_max_force": planned_cost, "f_shear": scene.force_model.f_shear}
+
+
+def execution_record(sim: Simulation, problem, index: int, run: int, seed: int, planned_cost: float | None,
+                     ex, wall_time: float) -> dict[str, Any]:
+    """The record of one execution (:class:`needle_ompl.simulation.run.Execution`): the executed
+    shaft ended where the controller stopped it, its measurements and the replans."""
+    from ..simulation.outcome import outcome
+
+    rec = base_record(sim, problem.scene, index, run, seed, True, planned_cost)
     executed, measured = outcome(problem, ex.path)
     body = (executed if problem.tissue is None else problem.tissue.split(executed)).to_dict()
     stop = executed.total_length
@@ -213,7 +231,7 @@ def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any
         "points": np.round(executed.sample(0.5).points, 4).tolist(),
         **measured,
         "replans": len(replans), "replan_times": [r.time for r in replans],
-        "replan_outcomes": outcomes, "wall_time": time.perf_counter() - t0,
+        "replan_outcomes": outcomes, "wall_time": wall_time,
     })
     return rec
 
