@@ -6,6 +6,8 @@ libopenigtlink (1.11) and its example programs, built here with the system compi
   the CRC; a message with a flipped CRC bit must not be printed);
 * PolyDataClient asks GET_POLYDATA and reads the project's POLYDATA ``PlannedPath``: its
   points, its line cell and its point scalar;
+* TrackerServer drives ``steer``: its circling "tracker" is not a needle, so every reading is
+  rejected and nothing advances;
 * TrackerServer's 100-message stream is read by the project's client, which reconnects when the
   server drops it and reads on: each reading is compared to the matrix the server printed as it
   sent it, and to the motion it follows (rotations orthonormal, translation
@@ -203,3 +205,32 @@ def test_our_client_reads_the_tracker_server_past_its_disconnect(programs):
     expected_t, expected_R = tracker_motion(count)  # the motion goes on across the reconnection
     assert np.abs(t - expected_t).max() < 1e-5  # one float32 step at 50 mm is 3.8e-6
     assert np.abs(R - expected_R).max() < 2e-6
+
+
+def test_the_tracker_server_drives_steer_and_nothing_advances(programs, tmp_path):
+    """The reference TrackerServer's circling 'tracker' (50 mm around its origin) as the tip:
+    every reading is rejected (a jump from the insertion point), steer holds, never commands an
+    advance, and on Ctrl-C exits 130 with its record; nothing crashes."""
+    root = Path(__file__).resolve().parents[1]
+    plan = tmp_path / "plan.json"
+    subprocess.run([sys.executable, "-m", "needle_ompl.cli", "plan", str(root / "scenes" / "default.yaml"),
+                    "--iterations", "2000", "--out", str(plan)], check=True, capture_output=True, timeout=300)
+    out = tmp_path / "run"
+    script = (f'ip link set lo up && "{programs["TrackerServer"]}" 18944 20 >/dev/null 2>&1 & sleep 0.5; '
+              f'timeout --preserve-status -s INT 6 "{sys.executable}" -m needle_ompl.cli steer "{plan}" '
+              f'--tracker 127.0.0.1:18944 --tip-device Tracker --out "{out}"; echo "exit $?"; '
+              'kill %1 2>/dev/null; true')
+    done = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in done.stderr, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "exit 130", done.stdout + done.stderr
+    log = [json.loads(line) for line in (out / "messages.jsonl").read_text().splitlines()]
+    readings = [m for m in log if m.get("dir") == "in" and m.get("device") == "Tracker"]
+    assert len(readings) >= 20
+    assert all(abs(np.linalg.det(np.array(m["matrix"])[:3, :3]) - 1.0) < 1e-3 for m in readings)
+    rejected = [e for e in log if e.get("event") == "rejected"]
+    assert len(rejected) == len(readings) and all("jump" in e["reason"] for e in rejected)
+    commands = [json.loads(m["text"]) for m in log
+                if m.get("dir") == "out" and m.get("device") == "NeedleCommand"]
+    assert commands and all(c["hold"] and c["depth"] == 0.0 for c in commands)
+    record = json.loads((out / "results.jsonl").read_text())
+    assert record["state"]["reason"] == "interrupted" and record["length"] == 0.0
