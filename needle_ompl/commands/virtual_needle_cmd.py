@@ -94,16 +94,12 @@ def run(args: argparse.Namespace) -> int:
     from ..live.connection import connect, listen
     from ..live.virtual_needle import Faults, VirtualNeedle
     from ..simulation.needle import Uncertainty
-    from ..simulation.plant import SimulatedNeedle, run_streams
     from ..studies.simulations import seed_of
     from .live_options import address
 
     _check(args)
     scene_file, scene, (p0, R0), plan_file = _source(args.source)
     seed = seed_of(args.seed, 0, args.run_index)
-    streams = run_streams(seed)
-    u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
-    needle = SimulatedNeedle(scene, p0, R0, u, streams.needle, streams.sensor)
     faults = Faults(args.drop_after, args.drop_for, args.nan_rate, args.jump_at, args.jump,
                     args.disconnect_at, args.latency / 1000.0)
     if args.listen is not None:
@@ -115,8 +111,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"listening on {link.host}:{link.port}", flush=True)
     else:
         link = connect(*address(args.connect, "--connect"))
-    vn = VirtualNeedle(needle, streams, link, rate=args.rate, speed=args.speed, lockstep=args.lockstep,
-                       faults=faults, tip_device=args.tip_device)
+    u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
+    vn = VirtualNeedle.at(scene, p0, R0, u, seed, link, rate=args.rate, speed=args.speed,
+                          lockstep=args.lockstep, faults=faults, tip_device=args.tip_device)
+    needle = vn.needle
     t0 = time.perf_counter()
     final = None
     try:

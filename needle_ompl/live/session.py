@@ -38,7 +38,7 @@ from .messages import String, Transform
 from .payloads import NeedleCommand, NeedleState
 from .reading_gate import ReadingGate
 from .record import Record
-from .status import predicted_status, remaining_polydata
+from .status import Predictor, remaining_polydata
 
 REJECTS_TO_HOLD = 3
 """Readings rejected in a row that make the controller hold."""
@@ -85,9 +85,15 @@ class Session:
         self.state = "running"
         self.state_item: Received | None = None
         self.reached: Received | None = None
+        self.observed: dict | None = None
+        self.predictor = Predictor(controller)
+        """The last step's observation, recorded after the next command went out."""
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self) -> Outcome:
+        """Step until the controller is done, the run aborts, or Ctrl-C. What a step's reading
+        changed (the record's observe event, the status and the remaining plan) goes out after
+        the next command, so that nothing but the controller stands between reading and command."""
         try:
             self._first_reading()
             reading_at: float | None = None
@@ -99,16 +105,26 @@ class Session:
                 if unsafe is not None:
                     return self._finish("aborted", unsafe)
                 self._send_step(cmd, reading_at)
+                self._observed()
                 self._wait_reached(cmd)
                 reading, received, fresh = self._step_reading(cmd)
                 reading_at = received.monotonic
+                replans = len(self.ctl.replans)
                 self.ctl.observe(reading, fresh=fresh)
-                self.record.event("observe", depth=self.ctl.depth, reading=[*reading[0], *reading[1]],
-                                  fresh=fresh, estimate=[*self.ctl.pb, *self.ctl.Rb.ravel()],
-                                  factor=self.ctl.factor)
-                self._report("running", "")
+                replan = self.ctl.replans[-1] if len(self.ctl.replans) > replans else None
+                self.observed = {
+                    "depth": self.ctl.depth, "reading": [*reading[0], *reading[1]], "fresh": fresh,
+                    "estimate": [*self.ctl.pb, *self.ctl.Rb.ravel()], "factor": self.ctl.factor,
+                    "replan": None if replan is None else {"outcome": replan.outcome, "time": replan.time}}
         except KeyboardInterrupt:
             return self._finish("aborted", "interrupted")
+
+    def _observed(self) -> None:
+        """Record the last step's observation and send what it changed."""
+        if self.observed is not None:
+            self.record.event("observe", **self.observed)
+            self.observed = None
+            self._report("running", "")
 
     def _first_reading(self) -> None:
         """Wait for a reading at the insertion point before the first advance."""
@@ -123,6 +139,8 @@ class Session:
 
     def _finish(self, state: str, reason: str) -> Outcome:
         self._send_hold(reason)
+        if self.observed is not None:
+            self.record.event("observe", **self.observed)
         self._report(state, reason)
         return Outcome(state, reason, self.holds, dict(self.rejected))
 
@@ -266,7 +284,7 @@ class Session:
     # -- what goes out after a step ------------------------------------------------------------
     def _report(self, state: str, reason: str) -> None:
         self.state = state
-        status = predicted_status(self.ctl)
+        status = self.predictor.status()
         body = {"seq": self.seq, "depth": self.ctl.depth, **status, "state": state, "reason": reason,
                 "rejected": sum(self.rejected.values()), "holds": self.holds}
         text = json.dumps(body)

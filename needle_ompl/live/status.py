@@ -23,30 +23,48 @@ PATH_SPACING = 1.0
 """mm between the points of ``PlannedPath``."""
 
 
-def predicted_status(ctl: Controller) -> dict[str, float | None]:
-    """``target_error`` (mm), ``peak_force`` (mN/mm), ``p_damage`` (None without a shear model)."""
-    rest = ctl.remaining_arcs()
-    p, R = ctl.pb, ctl.Rb
-    for k, phi, ell in rest:
-        p, R = arc_apply(p, R, k, phi, ell)
-    kp, lp, mr, mn, fc = ctl.prefix.arrays(ctl.factor)
-    k = np.concatenate([kp, [a[0] for a in rest]])
-    ell = np.concatenate([lp, [a[2] for a in rest]])
-    model = ctl.scene.force_model
-    tissue = None
-    if ctl.problem.tissue is not None:
-        n = len(rest)
-        tissue = force.Tissue(np.concatenate([mr, np.full(n, model.mu_rot)]),
-                              np.concatenate([mn, np.full(n, model.mu_norot)]),
-                              np.concatenate([fc, np.full(n, model.f_c)]))
-    peak = force.bottleneck_cost(k, ell, model, tissue) if ell.size else 0.0
-    damage = None
-    if model.f_shear is not None and model.f_shear_log_sd:
-        from ..fitting.shear_probability import p_damage
+class Predictor:
+    """:meth:`status` of one controller. The predicted insertion (commanded prefix x factor, then
+    the rest of the plan) is the same shape after every step that keeps the plan, so its peak is
+    computed again only when a replan, a new factor or an extension past the plan changed it."""
 
-        damage = float(p_damage(max(peak, 1e-300), model.f_shear, model.f_shear_log_sd))
-    return {"target_error": float(np.linalg.norm(p - ctl.scene.target)), "peak_force": float(peak),
-            "p_damage": damage}
+    def __init__(self, ctl: Controller) -> None:
+        self.ctl = ctl
+        self._key: tuple | None = None
+        self._peak = 0.0
+
+    def status(self) -> dict[str, float | None]:
+        """``target_error`` (mm), ``peak_force`` (mN/mm), ``p_damage`` (None without a shear model)."""
+        ctl = self.ctl
+        rest = ctl.remaining_arcs()
+        p, R = ctl.pb, ctl.Rb
+        for k, phi, ell in rest:
+            p, R = arc_apply(p, R, k, phi, ell)
+        key = (len(ctl.replans), ctl.factor, ctl.extended, len(rest) == 0)
+        if key != self._key:
+            self._key, self._peak = key, self._predicted_peak(rest)
+        model = ctl.scene.force_model
+        damage = None
+        if model.f_shear is not None and model.f_shear_log_sd:
+            from ..fitting.shear_probability import p_damage
+
+            damage = float(p_damage(max(self._peak, 1e-300), model.f_shear, model.f_shear_log_sd))
+        return {"target_error": float(np.linalg.norm(p - ctl.scene.target)), "peak_force": self._peak,
+                "p_damage": damage}
+
+    def _predicted_peak(self, rest: list[tuple[float, float, float]]) -> float:
+        ctl = self.ctl
+        kp, lp, mr, mn, fc = ctl.prefix.arrays(ctl.factor)
+        k = np.concatenate([kp, [a[0] for a in rest]])
+        ell = np.concatenate([lp, [a[2] for a in rest]])
+        model = ctl.scene.force_model
+        tissue = None
+        if ctl.problem.tissue is not None:
+            n = len(rest)
+            tissue = force.Tissue(np.concatenate([mr, np.full(n, model.mu_rot)]),
+                                  np.concatenate([mn, np.full(n, model.mu_norot)]),
+                                  np.concatenate([fc, np.full(n, model.f_c)]))
+        return float(force.bottleneck_cost(k, ell, model, tissue)) if ell.size else 0.0
 
 
 def remaining_polydata(ctl: Controller) -> PolyData | None:

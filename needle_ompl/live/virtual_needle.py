@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..simulation.controller import Command
-from ..simulation.plant import RunStreams, SimulatedNeedle, reading_matrix
+from ..simulation.plant import RunStreams, SimulatedNeedle, reading_matrix, run_streams
 from ..simulation.sensing import SensorNoise
 from . import devices
 from .codec import Received
@@ -73,6 +73,14 @@ class VirtualNeedle:
         self.final: str | None = None
         self.readings = 0
         self.needle.pose_within(0.0, 0.0)  # load the compiled arc kernel before the first command
+
+    @classmethod
+    def at(cls, scene, p0: np.ndarray, R0: np.ndarray, u, seed: int, link: Link, **options) -> VirtualNeedle:
+        """The needle of run seed ``seed`` (:func:`needle_ompl.simulation.plant.run_streams`) at the
+        insertion pose (p0, R0) of ``scene``, under the noise ``u``."""
+        streams = run_streams(seed)
+        needle = SimulatedNeedle(scene, p0, R0, u, streams.needle, streams.sensor)
+        return cls(needle, streams, link, **options)
 
     # -- output --------------------------------------------------------------------------------
     def _send(self, *messages: Message) -> None:
