@@ -57,6 +57,7 @@ nav:
   - Planning: planning.md
   - Viewing: viewing.md
   - Simulation and risk: simulation.md
+  - Driving a needle (OpenIGTLink): live.md
   - Fitting the force model: fitting.md
   - Scenes, anatomy and CT: anatomy.md
   - Exporting to 3D Slicer: slicer.md

@@ -332,3 +332,36 @@ def test_registration_reads_slicer_itk_and_json(tmp_path):
     (tmp_path / "scaled.json").write_text(json.dumps(bad.tolist()))
     with pytest.raises(InputError, match="rigid"):
         read_registration(str(tmp_path / "scaled.json"))
+
+
+def test_a_moved_target_is_corrected_toward(plan_file):
+    """The target moves 1.5 mm across the insertion at 60 mm: the controller (local correction,
+    the simulated needle and sensor) ends near the new target, far from the old one; without
+    the move the same run ends near the old one."""
+    from needle_ompl.commands.live_options import plan_and_problem
+    from needle_ompl.simulation.controller import Controller, Loop
+    from needle_ompl.simulation.needle import Uncertainty
+    from needle_ompl.simulation.outcome import outcome
+    from needle_ompl.simulation.plant import SimulatedNeedle, run_streams
+    from needle_ompl.simulation.sensing import as_received
+
+    _, _, problem, path = plan_and_problem(str(plan_file), "force")
+    u = Uncertainty(0.1, 0.0, 0.0, 0.1)
+    end, R_end = path.frames()[-1]
+    moved = problem.scene.target + 1.5 * R_end[:, 0]
+    tips = {}
+    for move in (False, True):
+        streams = run_streams(3)
+        needle = SimulatedNeedle(problem.scene, path.start_position, path.start_rotation, u, streams.needle,
+                                 streams.sensor)
+        ctl = Controller(problem, path, u, Loop(5.0, 0.1, False, True), streams.replanner)
+        while (cmd := ctl.command()) is not None:
+            needle.execute(cmd)
+            ctl.observe(as_received(*needle.read()))
+            if move and ctl.depth >= 60.0 and not np.array_equal(ctl.target, moved):
+                ctl.move_target(moved)
+        executed, _ = outcome(problem, needle.path())
+        tips[move] = executed.frames()[-1][0]
+    assert np.linalg.norm(tips[False] - problem.scene.target) < 0.5
+    assert np.linalg.norm(tips[True] - moved) < 0.5
+    assert np.linalg.norm(tips[True] - problem.scene.target) > 1.0

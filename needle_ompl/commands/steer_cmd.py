@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tip-device", default="NeedleTipToReference", metavar="NAME",
                         help="TRANSFORM carrying the tip frame, z the needle's axis (default "
                         "NeedleTipToReference)")
+    parser.add_argument("--target-device", metavar="NAME", help="POINT or TRANSFORM of a moving target (RAS "
+                        "mm); the loop corrects toward where it is (locally)")
     parser.add_argument("--registration", metavar="FILE", help="tracker reference to RAS: a Slicer linear "
                         "transform (ITK .tfm/.txt, LPS) or a 4x4 in JSON (default: identity)")
     parser.add_argument("--tracking-timeout", type=float, default=0.25, metavar="S",

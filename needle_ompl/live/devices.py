@@ -14,7 +14,8 @@ Into the project (``--tracker``):
   the needle's direction of insertion (the frame of ``geometry``); the registration
   (ReferenceToRAS) takes it to the scene.
 * POINT or TRANSFORM ``TargetToRAS`` (``--target-device``, optional): a moving target, RAS mm
-  (the first point of a POINT message, or a TRANSFORM's translation); not read yet.
+  (the first point of a POINT message, or a TRANSFORM's translation); the loop corrects toward
+  it locally at its next replans.
 
 * STRING ``NeedleState`` (from the robot, ``--robot``): JSON (the last command's sequence
   number, the insertion depth in mm, ``reached`` / ``moving`` / ``holding``), sent when a command

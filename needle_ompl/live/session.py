@@ -34,7 +34,7 @@ from ..world.collision import CHECK_SPACING
 from . import devices
 from .codec import Received
 from .connection import Link
-from .messages import String, Transform
+from .messages import Points, String, Transform
 from .payloads import NeedleCommand, NeedleState
 from .reading_gate import ReadingGate
 from .record import Record
@@ -51,6 +51,8 @@ class SteerOptions:
     target_tolerance: float = 2.0
     """mm: the insertion is done when it ends with the estimate this close to the target."""
     registration: np.ndarray = field(default_factory=lambda: np.eye(4))
+    target_device: str | None = None
+    """POINT (its first point) or TRANSFORM (its translation) of a moving target, RAS mm."""
 
 
 @dataclass
@@ -131,7 +133,7 @@ class Session:
         self._step_reading(None)
 
     def _end(self) -> Outcome:
-        err = float(np.linalg.norm(self.ctl.scene.target - self.ctl.pb))
+        err = float(np.linalg.norm(self.ctl.target - self.ctl.pb))
         if err <= self.opt.target_tolerance:
             return self._finish("done", f"the estimate reached the target ({err:.2f} mm)")
         return self._finish("aborted", f"the plan ended {err:.2f} mm from the target by the estimate "
@@ -194,13 +196,30 @@ class Session:
         item = self.tracker.receive(timeout)
         if item is not None:
             self.record.message("in", item.message, received=item)
-            if isinstance(item.message, String) and item.header.device == devices.ROBOT_STATE:
+            if item.header.device == self.opt.target_device:
+                self._target(item)
+            elif isinstance(item.message, String) and item.header.device == devices.ROBOT_STATE:
                 try:
                     self.robot_state = NeedleState.from_json(item.message.text)
                     self.state_item = item
                 except ValueError as e:
                     self.record.event("skipped", reason=str(e))
         return item
+
+    def _target(self, item: Received) -> None:
+        m = item.message
+        if isinstance(m, Points) and m.points:
+            p = np.array(m.points[0].position, float)
+        elif isinstance(m, Transform):
+            p = m.matrix[:3, 3].copy()
+        else:
+            self.record.event("skipped", reason=f"target {item.header.device!r} is not a POINT or TRANSFORM")
+            return
+        if not np.all(np.isfinite(p)):
+            self.record.event("skipped", reason="target position not finite")
+            return
+        self.ctl.move_target(p)
+        self.record.event("target", position=p)
 
     def _is_tip(self, item: Received | None) -> bool:
         return (item is not None and isinstance(item.message, Transform)

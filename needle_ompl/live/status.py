@@ -49,7 +49,7 @@ class Predictor:
             from ..fitting.shear_probability import p_damage
 
             damage = float(p_damage(max(self._peak, 1e-300), model.f_shear, model.f_shear_log_sd))
-        return {"target_error": float(np.linalg.norm(p - ctl.scene.target)), "peak_force": self._peak,
+        return {"target_error": float(np.linalg.norm(p - ctl.target)), "peak_force": self._peak,
                 "p_damage": damage}
 
     def _predicted_peak(self, rest: list[tuple[float, float, float]]) -> float:

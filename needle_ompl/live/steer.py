@@ -80,7 +80,8 @@ def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
     t0 = time.perf_counter()
     outcome: Outcome | None = None
     try:
-        options = SteerOptions(args.tip_device, args.tracking_timeout, args.target_tolerance, registration)
+        options = SteerOptions(args.tip_device, args.tracking_timeout, args.target_tolerance, registration,
+                               args.target_device)
         outcome = Session(controller, tracker, robot, options, record).run()
         time.sleep(0.05)  # let the final hold and status leave before the links close
     finally:

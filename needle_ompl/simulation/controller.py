@@ -139,6 +139,10 @@ class Controller:
         tissue field, that at the middle of each commanded step."""
         self.plan_cost = force.bottleneck_cost(plan.curvature, plan.length, problem.params, plan.tissue)
         """The plan's nominal bottleneck (mN/mm), the unit of the local correction's caps."""
+        self.target = self.scene.target.copy()
+        """Where the insertion goes: the scene's target, or where a live target moved to."""
+        self.aimed = self.target.copy()
+        """The target the arcs still to execute were made for."""
         self.pending: tuple[Command, float, tuple[float, float, float]] | None = None
         """The step commanded and not yet observed: the command, its length, its tissue."""
         self.done = False
@@ -173,6 +177,11 @@ class Controller:
         cmd = Command(len(self.commanded) + 1, self.depth + ell, k_cmd, self.phi_cmd)
         self.pending = (cmd, ell, tissue)
         return cmd
+
+    def move_target(self, position: np.ndarray) -> None:
+        """The target moved (RAS mm): the next replans correct locally toward it (the tree is
+        rooted at the scene's target, so it is searched only while the target is there)."""
+        self.target = np.asarray(position, float).copy()
 
     def predicted_tip(self, cmd: Command) -> tuple[np.ndarray, np.ndarray]:
         """Where the estimate says ``cmd`` (the pending step) takes the tip."""
@@ -228,7 +237,7 @@ class Controller:
         if not self.arcs:
             if self.replanner is not None:
                 self._update_estimate()
-            ahead = float(self.Rb[:, 2] @ (self.scene.target - self.pb))
+            ahead = float(self.Rb[:, 2] @ (self.target - self.pb))
             if self.extended >= EXTEND - 1e-9 or ahead <= STOP_AHEAD:
                 return None
             ell = min(STEP, ahead, EXTEND - self.extended)
@@ -267,10 +276,11 @@ class Controller:
         arrival = None if self.problem.free_target_direction else self.problem.target_rotation
         partial = None
         for cap in CAPS:
-            found = self._correct(pe, Re, b, ell, self.scene.target, arrival, TARGET_CONE, cap, 0.0)
+            found = self._correct(pe, Re, b, ell, self.target, arrival, TARGET_CONE, cap, 0.0)
             if found is not None and found[1] <= TOLERANCE:
                 arcs = self._free(pe, Re, found[0], ell)
-                arcs = arcs if arcs is not None else self._rejoin(pe, Re, b, ell, planned, cap)
+                if arcs is None and np.array_equal(self.aimed, self.target):  # the plan still leads there
+                    arcs = self._rejoin(pe, Re, b, ell, planned, cap)
                 if arcs is not None:
                     return arcs, True
             elif found is not None and (partial is None or found[1] < partial[1]):
@@ -321,6 +331,7 @@ class Controller:
 
     def _adopt(self, arcs: list[Arc], t0: float, outcome: str) -> None:
         self.arcs, self.started, self.left = arcs, False, arcs[0].length
+        self.aimed = self.target.copy()
         self.replans.append(Replan(self.depth, time.perf_counter() - t0, outcome))
 
     def _replan(self) -> None:
@@ -328,15 +339,18 @@ class Controller:
         (``Loop.local``) or replan from the estimate."""
         t0 = time.perf_counter()
         planned = (self.pb, self.Rb)
-        if self._update_estimate():
+        moved = not np.array_equal(self.target, self.scene.target)
+        if self._update_estimate() and np.array_equal(self.aimed, self.target):
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
         pe, Re = self.pb, self.Rb
-        local = self._local_correction(pe, Re, planned) if self.loop.local else None
+        local = self._local_correction(pe, Re, planned) if self.loop.local or moved else None
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
             return
-        if self.loop.local:  # bounded by extensions alone (reproducible)
+        if moved:  # the tree leads to where the target was
+            found = None
+        elif self.loop.local:  # bounded by extensions alone (reproducible)
             found = self.replanner.replan(pe, Re, self.prefix, self.factor, math.inf, LOCAL_GROW_LIMIT)
         else:
             budget = self.loop.replan_time - (time.perf_counter() - t0)
