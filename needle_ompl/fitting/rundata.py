@@ -15,6 +15,7 @@ One run is one insertion of the needle along a commanded path, with what was mea
      "rotation_velocity": {"time": [...], "velocity": [...], "threshold": 0.1},   # optional
      "force": {"time": [...], "depth": [...], "insertion_force": [...]},          # optional
      "shear_depth": 93.2,                   # mm; null or absent: not labelled / did not shear
+     "shear_depth_sd": 0.5,                 # mm, optional: the label's error sd (default 0.5)
      "metadata": {...}}                     # optional, free-form, ignored by the fits
 
 Segments: ``length`` > 0 mm. ``rotation`` is ``"rotating"`` (spinning: straight, curvature 0),
@@ -33,6 +34,11 @@ the next (zero-order hold; the first value also holds before its time). The need
 rotating where |velocity| > ``threshold`` (default 0.1 rev/s). Without it, a sample's rotation
 state comes from its segment: 0 or 1 for rotating / non-rotating, and for a duty-cycled
 segment the time average (duty_fraction non-rotating).
+
+Shearing depth: ``shear_depth`` is where the tissue was seen to shear, with a normal error of sd
+``shear_depth_sd`` (mm, >= 0; default ``DEFAULT_SHEAR_DEPTH_SD`` = 0.5 mm, the resolution at
+which video frames at 5 mm/s and 10 Hz place the tip; 0: the depth is exact). The
+shear-probability fit integrates the shearing depth over that error.
 
 Loaders name the file and field of every problem (:class:`~needle_ompl.errors.InputError`).
 A folder is read as every ``*.json`` file in it (not recursively, sorted by name), skipping
@@ -60,9 +66,11 @@ ROTATIONS = ("rotating", "non-rotating", "duty-cycled")
 DEFAULT_ROTATION_THRESHOLD = 0.1
 """rev/s; above it the needle counts as rotating."""
 _TOP_KEYS = {"format", "version", "name", "synthetic", "kappa_max", "insertion_speed", "segments",
-             "rotation_velocity", "force", "shear_depth", "metadata"}
+             "rotation_velocity", "force", "shear_depth", "shear_depth_sd", "metadata"}
 _SEG_KEYS = {"length", "rotation", "duty_fraction", "curvature", "labelled_curvature"}
 _TOL = 1e-9
+DEFAULT_SHEAR_DEPTH_SD = 0.5
+"""mm: the labelled shearing depth's error sd when a run does not give ``shear_depth_sd``."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +102,12 @@ class Run:
     synthetic: bool = False
     metadata: Mapping[str, Any] = field(default_factory=dict)
     source: str = ""
+    shear_depth_sd: float | None = None
+
+    @property
+    def depth_sd(self) -> float:
+        """The labelled depth's error sd (mm): ``shear_depth_sd``, else the default."""
+        return DEFAULT_SHEAR_DEPTH_SD if self.shear_depth_sd is None else self.shear_depth_sd
 
     @property
     def length(self) -> np.ndarray:
@@ -161,6 +175,8 @@ class Run:
                       "insertion_force": self.insertion_force.tolist()},
             "shear_depth": self.shear_depth,
         }
+        if self.shear_depth_sd is not None:
+            out["shear_depth_sd"] = self.shear_depth_sd
         if self.rotation_time is not None and self.rotation_velocity is not None:
             out["rotation_velocity"] = {"time": self.rotation_time.tolist(),
                                         "velocity": self.rotation_velocity.tolist(),
@@ -241,11 +257,14 @@ def from_dict(obj: Any, source: str, default_name: str = "run") -> Run:
     shear = obj.get("shear_depth")
     if shear is not None:
         shear = number(source, "shear_depth", shear, minimum=0.0, strict=True, maximum=total * (1 + _TOL))
+    shear_sd = obj.get("shear_depth_sd")
+    if shear_sd is not None:
+        shear_sd = number(source, "shear_depth_sd", shear_sd, minimum=0.0)
     rot_t, rot_v, thr = _rotation(source, obj.get("rotation_velocity"))
     meta = obj.get("metadata", {})
     meta = dict(mapping(source, "metadata", meta))
     return Run(name, kmax, speed, segments, depth, time, f_ins, shear, rot_t, rot_v, thr, synthetic,
-               meta, source)
+               meta, source, shear_sd)
 
 
 def _force(source: str, obj: Any, speed: float, total: float) -> tuple[np.ndarray, ...]:

@@ -4,20 +4,26 @@ The tissue shears where the peak f_perp of the current needle shape first passes
 F_shear that differs from run to run. Model: ln F_shear ~ N(ln m, s^2), a log-normal of median
 m and log-sd s, so P(damage | peak f_perp F) = Phi((ln F - ln m) / s) (:func:`p_damage`).
 
-Data, under a force model: a run labelled as shearing at depth d gives F_shear = the peak f_perp
-of its shape with the tip at d (:func:`needle_ompl.force.shape_cost`, the tip segment's set); a
-run that never sheared is right-censored: its threshold exceeds the largest such peak over its
-insertion (shapes every ``GRID`` mm and at every segment end). Maximum likelihood
-(:func:`censored_mle`)::
+Data, under a force model: a run sheared where the running peak f_perp M(x) (the largest over
+every shape up to tip depth x, :mod:`.peak_curve`) first passed its threshold, and its label
+is that depth plus a normal error of sd ``shear_depth_sd``. Where M rises smoothly the depth
+pins the threshold; where it jumps (the tip enters a segment of the other rotation state and
+its F_p changes along the whole shaft) the depth only says that the threshold lies between the
+peaks just before and just after. The likelihood (:mod:`.depth_likelihood`) counts both, and
+marginalises the label's error over a depth grid; a run that never sheared is right-censored
+(threshold above its whole insertion's bottleneck). Maximum likelihood (:func:`fit_threshold`)
+over (ln m, ln s) by L-BFGS-B, from the exact-value fit (:func:`censored_mle`)::
 
-    log L(m, s) = sum_sheared [ln phi(z_i) - ln s - ln x_i] + sum_censored ln(1 - Phi(z_j)),
+    log L_exact(m, s) = sum_sheared [ln phi(z_i) - ln s - ln x_i] + sum_censored ln(1 - Phi(z_j)),
     z = (ln x - ln m) / s,
 
-maximised over (ln m, ln s) by L-BFGS-B from the uncensored moments. The force model comes from
-a parameter file (e.g. a force fit, whose scale is in mN) or, without one, from the shear fit on
-the same runs (:func:`needle_ompl.fitting.shear_fit.fit_shear`). Labelled depths fix the model's
-shape but not its scale (every force times c gives the same depths with the threshold times
-c), so a shear-only fit states m in the units its fixed ``f_shear`` sets; s is scale-free.
+which takes each labelled depth's peak x_i = shape_cost(tip at the label) as the threshold
+itself (the method before interval censoring, still what :func:`thresholds` gives; it widens
+the spread where runs shear at jumps). The force model comes from a parameter file (e.g. a
+force fit, whose scale is in mN) or, without one, from the shear fit on the same runs
+(:func:`needle_ompl.fitting.shear_fit.fit_shear`). Labelled depths fix the model's shape but
+not its scale (every force times c gives the same depths with the threshold times c), so a
+shear-only fit states m in the units its fixed ``f_shear`` sets; s is scale-free.
 """
 
 from __future__ import annotations
@@ -34,11 +40,14 @@ from scipy.special import log_ndtr, ndtr
 from .. import force
 from ..errors import InputError
 from ..params import ForceParams
+from .depth_likelihood import Terms, run_terms
+from .depth_likelihood import log_likelihood as depth_log_likelihood
 from .least_squares import FitResult
 from .rundata import Run
 
 GRID = 0.5
-"""mm between the shapes whose peak bounds a never-shearing run's threshold."""
+"""mm between the shapes whose largest peak bounds a never-shearing run's threshold in the
+exact-value fit (:func:`thresholds`)."""
 MIN_LOG_SD = 1e-4
 """Smallest log-sd the likelihood is searched over (a degenerate sample has s -> 0)."""
 
@@ -106,6 +115,31 @@ def censored_mle(x: np.ndarray, censored: np.ndarray) -> tuple[float, float]:
     return math.exp(float(res.x[0])), math.exp(float(res.x[1]))
 
 
+def _start(terms: Terms) -> np.ndarray:
+    """(ln m, ln s) to start from: the exact-value fit (:func:`censored_mle`) on M at each
+    label (the positive ones) and the censored runs' bottlenecks."""
+    x = terms.at_label[terms.at_label > 0.0]
+    if x.size == 0:
+        return np.array([0.0, math.log(0.1)])
+    tops = terms.lo[np.isinf(terms.hi)]
+    tops = np.where(tops > 0.0, tops, float(x.min()))
+    m, sd = censored_mle(np.concatenate([x, tops]),
+                         np.concatenate([np.zeros(x.size, bool), np.ones(tops.size, bool)]))
+    return np.array([math.log(m), math.log(max(sd, 10.0 * MIN_LOG_SD))])
+
+
+def fit_threshold(terms: Terms) -> tuple[float, float]:
+    """(median, log-sd) maximising :func:`.depth_likelihood.log_likelihood`; InputError when no
+    run sheared (the threshold's distribution is not identified)."""
+    if all(k == "censored" for k in terms.kinds):
+        raise InputError("runs", "shear_depth",
+                         "no run sheared: the threshold's distribution is not identified")
+    bounds = [(None, None), (math.log(MIN_LOG_SD), math.log(10.0))]
+    res = minimize(lambda t: -depth_log_likelihood(t[0], t[1], terms), _start(terms), method="L-BFGS-B",
+                   bounds=bounds)
+    return math.exp(float(res.x[0])), math.exp(float(res.x[1]))
+
+
 def fit_shear_probability(runs: Sequence[Run], model: str, params: ForceParams | None = None,
                           curvature: str = "commanded", **shear_kw) -> FitResult:
     """The threshold distribution of ``runs`` under ``params`` (or the shear fit of ``runs``
@@ -117,10 +151,12 @@ def fit_shear_probability(runs: Sequence[Run], model: str, params: ForceParams |
         params = fit_shear(runs, model, curvature=curvature, **shear_kw).params
     elif params.model != model:
         raise InputError("--params", "model", f"is {params.model!r}, but --model is {model!r}")
-    x, censored = thresholds(runs, params, curvature)
-    median, log_sd = censored_mle(x, censored)
-    nll = -log_likelihood(math.log(median), math.log(log_sd), x, censored)
+    terms = run_terms(runs, params, curvature)
+    median, log_sd = fit_threshold(terms)
+    nll = -depth_log_likelihood(math.log(median), math.log(log_sd), terms)
     fitted = replace(params, f_shear=median, f_shear_log_sd=log_sd)
+    c = {k: terms.count(k) for k in ("depth", "interval", "exact", "censored")}
     return FitResult(fitted, "shear-probability", nll, float("nan"), len(runs), 0, 1, True,
-                     f"{int((~censored).sum())} sheared, {int(censored.sum())} censored",
+                     f"{len(runs) - c['censored']} sheared ({c['depth']} with a label sd, "
+                     f"{c['interval']} exactly at a jump, {c['exact']} exact), {c['censored']} censored",
                      tuple(r.name for r in runs), time.perf_counter() - t0)
