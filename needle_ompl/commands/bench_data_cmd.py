@@ -3,8 +3,10 @@
 Writes ``N`` gel-phantom insertion runs generated from known parameters (see
 :mod:`needle_ompl.fitting.gelbench`) as ``needle-ompl/run`` files that ``needle-ompl fit`` reads as
 they are, plus ``bench-manifest.json`` (the truth, skipped by the loader) and a README.txt.
-The data are synthetic, and every file says so. The folder is built aside and renamed into
-place; an existing DIR is replaced only if it holds a previous bench-data output.
+The data are synthetic, and every file says so. The summary says how many runs sheared and
+which share of them did so at a jump of the peak f_perp (where the tip force changes). The
+folder is built aside and renamed into place; an existing DIR is replaced only if it holds a
+previous bench-data output.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--length", type=float, default=d.length, help="commanded insertion length (mm)")
     parser.add_argument("--speed", type=float, default=d.speed, help="insertion speed (mm/s)")
     parser.add_argument("--rate", type=float, default=d.rate, help="force sensor rate (Hz)")
+    parser.add_argument("--zigzag", type=float, default=d.zigzag,
+                        help="share of runs steered in steps: non-rotating and rotating pieces of 5-15 mm "
+                        "in turn after the first straight one (default 0)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -95,18 +100,24 @@ def run(args: argparse.Namespace) -> int:
     truth = params.resolve(args.params, "--params")
     cfg = gelbench.BenchConfig(length=args.length, speed=args.speed, rate=args.rate,
                                kappa_sd=args.kappa_sd, force_noise=args.force_noise,
-                               threshold_sd=_threshold_sd(args.threshold_sd, truth), label_sd=args.label_sd)
+                               threshold_sd=_threshold_sd(args.threshold_sd, truth), label_sd=args.label_sd,
+                               zigzag=args.zigzag)
     runs = gelbench.generate(truth, args.runs, args.seed, cfg)
     manifest = gelbench.manifest(truth, runs, args.seed, cfg)
     files = write_bench(Path(args.out), runs, manifest)
-    sheared = manifest["sheared"]
+    sheared, at = manifest["sheared"], manifest["sheared_at"]
+    jumps = sum(at[k] for k in gelbench.JUMPS)
+    share = jumps / sheared if sheared else 0.0
     if args.json:
         print(json.dumps({"synthetic": True, "note": gelbench.SYNTHETIC_NOTE, "out": str(args.out),
-                          "runs": len(runs), "sheared": sheared, "files": [str(f) for f in files],
+                          "runs": len(runs), "sheared": sheared, "sheared_at": at,
+                          "share_sheared_at_jump": share, "files": [str(f) for f in files],
                           "params": truth.to_dict(), "seed": args.seed}))
     else:
         print(f"wrote {len(runs)} SYNTHETIC runs (generated from known parameters, not measurements) "
               f"to {args.out}")
-        print(f"{sheared} sheared within {cfg.length:g} mm; "
+        print(f"{sheared} sheared within {cfg.length:g} mm, {jumps} of them ({100 * share:.0f} %) "
+              f"at a jump of the peak f_perp ({at['segment join']} where a piece of the other rotation "
+              f"state starts, {at['rotation switch']} at a rotation switch inside a duty-cycled piece); "
               f"truth and settings in {Path(args.out) / MANIFEST}")
     return 0

@@ -19,7 +19,17 @@ physical experiment:
 - an 11 Hz force sensor (random phase) with Gaussian noise of ``force_noise`` mN;
 - shearing at the first moment the current shape's peak f_perp (``force.shape_cost`` with the
   instantaneous set) exceeds a per-run threshold f_shear * exp(threshold_sd * N(0, 1)); the
-  labelled depth adds N(0, label_sd) mm. Runs that never reach it are labelled null.
+  labelled depth adds N(0, label_sd) mm, and the run says so (``shear_depth_sd``). Runs that
+  never reach it are labelled null;
+- optionally (``zigzag``, a share of the runs) the needle is steered in steps: after the first
+  straight piece, non-rotating and rotating pieces of ``min_piece`` to 3 ``min_piece`` mm
+  alternate to the end.
+
+The peak jumps where the instantaneous set changes (every n along the shaft follows the tip's
+F_p): at the start of a piece of the other rotation state and at every rotation switch inside
+a duty-cycled piece. A run's metadata says where it sheared (``true_shear_at``: ``"segment
+join"`` or ``"rotation switch"`` when the threshold lies inside such a jump, ``"smooth"`` when
+the peak crossed it continuously), and the manifest counts them.
 
 Every random choice comes from ``seed`` (one child seed per run), so a bench is reproducible.
 """
@@ -56,8 +66,11 @@ class BenchConfig:
     rotation_speed: float = 2.0
     curvature_label_fraction: float = 13 / 35
     min_piece: float = 5.0
+    zigzag: float = 0.0
 
     def check(self) -> None:
+        if not 0.0 <= self.zigzag <= 1.0:
+            raise InputError("--zigzag", "", f"must be a share in [0, 1], got {self.zigzag}")
         for names, strict in ((("length", "speed", "rate", "rotation_speed", "min_piece"), True),
                               (("kappa_sd", "force_noise", "threshold_sd", "label_sd"), False)):
             for name in names:
@@ -72,6 +85,8 @@ class BenchConfig:
 
 def _pieces(rng: np.random.Generator, cfg: BenchConfig) -> list[tuple[float, str, float]]:
     """(length, rotation, duty_fraction) base -> tip."""
+    if cfg.zigzag > 0.0 and rng.random() < cfg.zigzag:
+        return _zigzag(rng, cfg)
     first = rng.uniform(*cfg.first_straight)
     m = int(rng.integers(1, 4))
     rest = cfg.length - first
@@ -86,6 +101,21 @@ def _pieces(rng: np.random.Generator, cfg: BenchConfig) -> list[tuple[float, str
         else:
             kind = str(rng.choice(["rotating", "non-rotating"]))
             out.append((float(lengths[k]), kind, 0.0 if kind == "rotating" else 1.0))
+    return out
+
+
+def _zigzag(rng: np.random.Generator, cfg: BenchConfig) -> list[tuple[float, str, float]]:
+    """A first straight piece, then non-rotating and rotating pieces of min_piece to 3 min_piece
+    mm in turn; a remainder shorter than min_piece joins the last piece."""
+    out = [(rng.uniform(*cfg.first_straight), "rotating", 0.0)]
+    done = out[0][0]
+    while done < cfg.length:
+        piece = float(rng.uniform(cfg.min_piece, 3.0 * cfg.min_piece))
+        if cfg.length - done - piece < cfg.min_piece:
+            piece = cfg.length - done
+        curved = len(out) % 2 == 1
+        out.append((piece, "non-rotating" if curved else "rotating", 1.0 if curved else 0.0))
+        done += piece
     return out
 
 
@@ -128,8 +158,11 @@ def _split(seg_k: np.ndarray, seg_l: np.ndarray, phases, speed: float):
     return seg_k[seg], np.diff(cuts), rot
 
 
-def _shear(kap, lens, rot, params: ForceParams, threshold: float) -> float | None:
-    """First depth where the shape's peak f_perp, instantaneous set, exceeds ``threshold``."""
+def _shear(kap, lens, rot, params: ForceParams, threshold: float, joins: np.ndarray
+           ) -> tuple[float | None, str | None]:
+    """First depth where the shape's peak f_perp, instantaneous set, exceeds ``threshold``, and
+    how: ``"segment join"`` / ``"rotation switch"`` (it jumps over it where a piece starts at a
+    commanded join / inside a segment), ``"smooth"``; (None, None) if it never does."""
     from scipy.optimize import brentq
 
     sets = {True: params.track("rot"), False: params.track("norot")}
@@ -144,11 +177,14 @@ def _shear(kap, lens, rot, params: ForceParams, threshold: float) -> float | Non
             return force.shape_cost(kap[: p + 1], ell, one) - threshold
 
         if cost(0.0) > 0:
-            return start
+            if p == 0:
+                return start, "smooth"
+            at_join = bool(np.any(np.abs(joins - start) <= 1e-6))
+            return start, "segment join" if at_join else "rotation switch"
         if cost(float(lens[p])) > 0:
-            return start + brentq(cost, 0.0, float(lens[p]), xtol=1e-10)
+            return start + brentq(cost, 0.0, float(lens[p]), xtol=1e-10), "smooth"
         start += float(lens[p])
-    return None
+    return None, None
 
 
 def simulate_run(params: ForceParams, cfg: BenchConfig, rng: np.random.Generator, name: str,
@@ -162,7 +198,7 @@ def simulate_run(params: ForceParams, cfg: BenchConfig, rng: np.random.Generator
     phases = _phases(rng, pieces, cfg)
     threshold = float(params.f_shear * math.exp(cfg.threshold_sd * rng.normal()))
     pk, pl, prot = _split(duty * k_true, seg_l, phases, cfg.speed)
-    true_depth = _shear(pk, pl, prot, params, threshold)
+    true_depth, how = _shear(pk, pl, prot, params, threshold, np.cumsum(seg_l)[:-1])
     stop = cfg.length if true_depth is None else true_depth
     t = rng.uniform(0.0, 1.0 / cfg.rate) + np.arange(int(stop / cfg.speed * cfg.rate) + 2) / cfg.rate
     t = t[t * cfg.speed <= stop]
@@ -183,10 +219,11 @@ def simulate_run(params: ForceParams, cfg: BenchConfig, rng: np.random.Generator
                              round(float(d * k_true), 6) if with_labels else None)
                      for ell, kind, d in pieces)
     meta = {"note": SYNTHETIC_NOTE, **(meta or {}), "true_kappa_max": k_true,
-            "true_shear_threshold": threshold, "true_shear_depth": true_depth}
+            "true_shear_threshold": threshold, "true_shear_depth": true_depth, "true_shear_at": how}
     return Run(name, kmax, cfg.speed, segments, t * cfg.speed, t, f_ins, label,
                starts, np.where([p[2] for p in phases], cfg.rotation_speed, 0.0),
-               DEFAULT_ROTATION_THRESHOLD, True, meta)
+               DEFAULT_ROTATION_THRESHOLD, True, meta,
+               shear_depth_sd=None if label is None else cfg.label_sd)
 
 
 def generate(params: ForceParams, runs: int, seed: int, cfg: BenchConfig | None = None) -> list[Run]:
@@ -207,4 +244,15 @@ def manifest(params: ForceParams, runs: list[Run], seed: int, cfg: BenchConfig) 
     """The bench folder's description (skipped by the run loader)."""
     return {"format": MANIFEST_FORMAT, "version": 1, "synthetic": True, "note": SYNTHETIC_NOTE,
             "seed": seed, "runs": [r.name for r in runs], "params": params.to_dict(),
-            "config": asdict(cfg), "sheared": sum(r.shear_depth is not None for r in runs)}
+            "config": asdict(cfg), "sheared": sum(r.shear_depth is not None for r in runs),
+            "sheared_at": jump_counts(runs)}
+
+
+JUMPS = ("segment join", "rotation switch")
+"""Where a run shears at a jump of the peak f_perp (``true_shear_at``)."""
+
+
+def jump_counts(runs: list[Run]) -> dict[str, int]:
+    """How many runs sheared smoothly and at each kind of jump (:data:`JUMPS`)."""
+    where = [r.metadata.get("true_shear_at") for r in runs]
+    return {k: where.count(k) for k in ("smooth", *JUMPS)}
