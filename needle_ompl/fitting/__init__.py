@@ -6,6 +6,10 @@
 - :mod:`.least_squares`: what the fits share: parameters in log space, bounds, the TRF solve.
 - :mod:`.force_fit`: the fit by measured insertion force (and ``f_shear`` from the labels).
 - :mod:`.shear_fit`: the fit by labelled shearing depth (closed-form predicted depths).
+- :mod:`.peak_curve`: the running peak f_perp against tip depth, with its jumps at joins.
+- :mod:`.depth_likelihood`: a labelled shearing depth's likelihood under a log-normal threshold
+  (interval-censored at jumps, the label's error integrated).
+- :mod:`.shear_probability`: the threshold's distribution by maximum likelihood.
 - :mod:`.methods`: :func:`~.methods.fit`, the fit a command names by method and model.
 - :mod:`.ranking`: the similarity-weighted Kendall tau_D and its permutation p-value.
 - :mod:`.dataset_study`: tau_D against the fitting-set size (the paper's fig:multifit-tau).

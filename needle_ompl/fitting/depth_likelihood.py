@@ -11,7 +11,8 @@ The labelled depth is l = D + e, e ~ N(0, sigma^2) (``shear_depth_sd``). A run's
   [Phi((l - x_{i-1})/sigma) - Phi((l - x_i)/sigma)] / (x_i - x_{i-1}) (depth uniform within a
   cell; a zero-width cell, a jump, weighs phi_sigma(l - x_i)), plus the mass F(M(0+)) at depth 0.
   The nodes are ``min(STEP, sigma / CELLS_PER_SD)`` apart within ``WINDOW_SDS`` sigma of l
-  (further cells weigh < e^-50 of the nearest) and at every segment end;
+  (further cells weigh < e^-50 of the nearest) and at every segment end; along the whole
+  insertion if M is flat in that window (a label where the model says no run shears);
 - sheared, sigma = 0: the limit: at a jump the interval mass F(M(l+)) - F(M(l-)); elsewhere the
   threshold is M(l) exactly, density f(M(l)) (the depth's Jacobian M'(l) does not depend on
   (mu, s) and is left out);
@@ -129,9 +130,10 @@ def run_terms(runs: Sequence[Run], params: ForceParams, curvature: str = "comman
         window = (label - WINDOW_SDS * sd, label + WINDOW_SDS * sd)
         curve = peak_curve(kap, ell, params, step, window)
         at_label.append(float(np.interp(label, curve.depth, curve.peak)))
+        near = curve.peak[(curve.depth >= window[0]) & (curve.depth <= window[1])]
+        if np.ptp(near) == 0.0:   # M flat near the label: the nearest rise needs fine cells too
+            curve = peak_curve(kap, ell, params, step)
         lo, hi, w = _cells(curve, label, sd)
-        if not np.any(np.isfinite(w)):
-            lo, hi, w = _cells(peak_curve(kap, ell, params, step), label, sd)
         if lo.size == 0:
             raise InputError(where, "shear_depth", "the model's peak f_perp is 0 along the whole run: "
                              "it cannot shear")
