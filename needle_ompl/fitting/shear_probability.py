@@ -12,15 +12,17 @@ its F_p changes along the whole shaft) the depth only says that the threshold li
 peaks just before and just after. The likelihood (:mod:`.depth_likelihood`) counts both, and
 marginalises the label's error over a depth grid; a run that never sheared is right-censored
 (threshold above its whole insertion's bottleneck). Maximum likelihood (:func:`fit_threshold`)
-over (ln m, ln s) by L-BFGS-B, from the exact-value fit (:func:`censored_mle`)::
+over (ln m, ln s) by L-BFGS-B, from the exact-value fit (:func:`censored_mle`) on M at the
+labels::
 
     log L_exact(m, s) = sum_sheared [ln phi(z_i) - ln s - ln x_i] + sum_censored ln(1 - Phi(z_j)),
     z = (ln x - ln m) / s,
 
-which takes each labelled depth's peak x_i = shape_cost(tip at the label) as the threshold
-itself (the method before interval censoring, still what :func:`thresholds` gives; it widens
-the spread where runs shear at jumps). The force model comes from a parameter file (e.g. a
-force fit, whose scale is in mN) or, without one, from the shear fit on the same runs
+which takes x_i as the threshold itself. :func:`thresholds` gives the x_i of the fit before
+interval censoring, the peak of the shape with the tip at the label (kept as the reference that
+``scripts/bench_shear_fit.py`` measures against; it widens the spread where runs shear at
+jumps). The force model comes from a parameter file (e.g. a force fit, whose scale is in mN)
+or, without one, from the shear fit on the same runs
 (:func:`needle_ompl.fitting.shear_fit.fit_shear`). Labelled depths fix the model's shape but
 not its scale (every force times c gives the same depths with the threshold times c), so a
 shear-only fit states m in the units its fixed ``f_shear`` sets; s is scale-free.
