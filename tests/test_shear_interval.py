@@ -232,3 +232,13 @@ def test_bad_shear_depth_sd_exits_2_naming_file_and_field(tmp_path, capsys, valu
     assert main(["bench-data", "--runs", "2", "--params", str(truth), "--zigzag", "1.5",
                  "--out", str(tmp_path / "b")]) == 2
     assert "--zigzag" in capsys.readouterr().err and not (tmp_path / "b").exists()
+
+
+def test_shear_depth_sd_round_trips_and_defaults_to_half_a_millimetre():
+    run = gelbench.generate(TRUTH, 1, 0, gelbench.BenchConfig(zigzag=1.0, label_sd=0.25))[0]
+    obj = run.to_dict()
+    assert obj["shear_depth_sd"] == 0.25 and rundata.from_dict(obj, "r.json").depth_sd == 0.25
+    del obj["shear_depth_sd"]
+    back = rundata.from_dict(obj, "r.json")
+    assert back.shear_depth_sd is None and back.depth_sd == rundata.DEFAULT_SHEAR_DEPTH_SD == 0.5
+    assert "shear_depth_sd" not in back.to_dict()
