@@ -105,6 +105,7 @@ def live_run(
     folder: Path,
     rate: float = 40.0,
     speed: float = 5.0,
+    timeout: float = 0.25,
 ) -> dict:
     """steer against a virtual needle in this process: the truth, the steer outcome and record."""
     _, _, problem, path = plan_and_problem(str(plan), "force")
@@ -138,7 +139,7 @@ def live_run(
             "--run",
             str(run),
             "--tracking-timeout",
-            "0.25",
+            str(timeout),
             "--out",
             str(folder),
         ]
@@ -232,11 +233,13 @@ def bootstrap_median_ci(x: np.ndarray, seed: int = 0, n: int = 4000) -> tuple[fl
 
 
 def section_lockstep(plans: list[Path], runs: int, tmp: Path) -> dict:
-    diffs, plain, corrected, errors = [], [], [], []
+    diffs, plain, corrected, errors, holds = [], [], [], [], 0
     for i, plan in enumerate(plans):
         seed = int(plan.stem.split("_")[1])
         for r in range(runs):
-            live = live_run(plan, seed, r, lockstep=True, folder=tmp / "lockstep")
+            # a hold (no reading within the timeout, on a loaded machine) would end the equality
+            live = live_run(plan, seed, r, lockstep=True, folder=tmp / "lockstep", timeout=30.0)
+            holds += live["holds"]
             sim = simulated(plan, seed, r)
             seg = (
                 np.abs(live["segments"] - sim["segments"]).max()

@@ -352,8 +352,9 @@ def test_a_moved_target_is_corrected_toward(plan_file):
     tips = {}
     for move in (False, True):
         streams = run_streams(3)
-        needle = SimulatedNeedle(problem.scene, path.start_position, path.start_rotation, u, streams.needle,
-                                 streams.sensor)
+        needle = SimulatedNeedle(
+            problem.scene, path.start_position, path.start_rotation, u, streams.needle, streams.sensor
+        )
         ctl = Controller(problem, path, u, Loop(5.0, 0.1, False, True), streams.replanner)
         while (cmd := ctl.command()) is not None:
             needle.execute(cmd)
@@ -365,3 +366,64 @@ def test_a_moved_target_is_corrected_toward(plan_file):
     assert np.linalg.norm(tips[False] - problem.scene.target) < 0.5
     assert np.linalg.norm(tips[True] - moved) < 0.5
     assert np.linalg.norm(tips[True] - problem.scene.target) > 1.0
+
+
+def test_a_step_whose_predicted_shaft_crosses_an_obstacle_is_never_commanded(plan_file, tmp_path):
+    """The plan's scene gains a sphere on the plan 8 mm in: steer aborts before the step that
+    would enter it (exit 1, the reason, a final hold), and no command reaches the sphere."""
+    plan = json.loads(plan_file.read_text())
+    start = np.array(plan["start"]["position"])
+    direction = np.array(plan["start"]["direction"])
+    centre = start + 8.0 * direction
+    scene = (ROOT / "scenes" / "default.yaml").read_text()
+    x, y, z = (float(v) for v in centre)
+    scene += f"  - {{type: sphere, center: [{x!r}, {y!r}, {z!r}], radius: 1.5}}\n"
+    (tmp_path / "blocked.yaml").write_text(scene)
+    plan["scene"]["source"] = str(tmp_path / "blocked.yaml")
+    blocked = tmp_path / "plan.json"
+    blocked.write_text(json.dumps(plan))
+    vn, port = start_virtual_needle(blocked, "--lockstep")
+    steer = subprocess.run(
+        [*CLI, "steer", str(blocked), "--tracker", f"127.0.0.1:{port}", "--out", str(tmp_path / "st")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    vn.wait(60)
+    assert steer.returncode == 1, steer.stdout + steer.stderr
+    assert "crosses an obstacle" in steer.stdout
+    log = messages(tmp_path / "st")
+    sent = [
+        json.loads(m["text"]) for m in log if m.get("dir") == "out" and m.get("device") == "NeedleCommand"
+    ]
+    assert sent[-1]["hold"] is True
+    # the deepest advance stops short of the sphere: its tip (on the straight start) outside it
+    deepest = max(c["depth"] for c in sent if not c["hold"])
+    assert deepest < 8.0 - 1.5 + 0.5 + 1e-9
+    assert records(tmp_path / "st")["state"]["state"] == "aborted"
+
+
+def test_the_reading_gate_rejects_what_a_needle_cannot_do():
+    """Not rigid, older than the last, a jump beyond the advance plus 5 sd: rejected with the
+    reason; a reading the needle can reach: accepted."""
+    from needle_ompl.live.reading_gate import ReadingGate
+
+    gate = ReadingGate(np.zeros(3), sensor_sd=0.2)
+    ok = np.eye(4)
+    ok[:3, 3] = [0.0, 0.0, 0.5]
+    assert gate.problem(ok, ok[:3, 3], 10.0, 0.0) is None  # within the start's 2 mm slack
+    gate.accept(ok[:3, 3], 10.0)
+    scaled = ok.copy()
+    scaled[:3, :3] *= 1.01
+    mirrored = ok.copy()
+    mirrored[0, 0] = -1.0
+    nan = ok.copy()
+    nan[1, 3] = np.nan
+    assert gate.problem(scaled, ok[:3, 3], 11.0, 0.5) == "rotation not orthonormal"
+    assert gate.problem(mirrored, ok[:3, 3], 11.0, 0.5) == "rotation determinant not 1"
+    assert gate.problem(nan, ok[:3, 3], 11.0, 0.5) == "not finite"
+    assert gate.problem(ok, ok[:3, 3], 9.0, 0.5) == "older than the last reading"
+    far = ok[:3, 3] + [0.0, 0.0, 0.5 + 5 * 0.2 + 0.01]
+    assert gate.problem(ok, far, 11.0, 0.5).startswith("a jump of 1.51 mm")
+    near = ok[:3, 3] + [0.0, 0.0, 0.5 + 5 * 0.2 - 0.01]
+    assert gate.problem(ok, near, 11.0, 0.5) is None
