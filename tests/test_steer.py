@@ -404,7 +404,8 @@ def test_a_step_whose_predicted_shaft_crosses_an_obstacle_is_never_commanded(pla
 
 
 def test_the_reading_gate_rejects_what_a_needle_cannot_do():
-    """Not rigid, older than the last, a jump beyond the advance plus 5 sd: rejected with the
+    """Not rigid, older than the last, a jump beyond the advance plus 5 sd of the distance of two
+    readings: rejected with the
     reason; a reading the needle can reach: accepted."""
     from needle_ompl.live.reading_gate import ReadingGate
 
@@ -423,7 +424,8 @@ def test_the_reading_gate_rejects_what_a_needle_cannot_do():
     assert gate.problem(mirrored, ok[:3, 3], 11.0, 0.5) == "rotation determinant not 1"
     assert gate.problem(nan, ok[:3, 3], 11.0, 0.5) == "not finite"
     assert gate.problem(ok, ok[:3, 3], 9.0, 0.5) == "older than the last reading"
-    far = ok[:3, 3] + [0.0, 0.0, 0.5 + 5 * 0.2 + 0.01]
-    assert gate.problem(ok, far, 11.0, 0.5).startswith("a jump of 1.51 mm")
-    near = ok[:3, 3] + [0.0, 0.0, 0.5 + 5 * 0.2 - 0.01]
+    allowed = 0.5 + 5 * np.sqrt(6.0) * 0.2  # the distance of two readings has sd sqrt(6) x 0.2 mm
+    far = ok[:3, 3] + [0.0, 0.0, allowed + 0.01]
+    assert gate.problem(ok, far, 11.0, 0.5).startswith(f"a jump of {allowed + 0.01:.2f} mm")
+    near = ok[:3, 3] + [0.0, 0.0, allowed - 0.01]
     assert gate.problem(ok, near, 11.0, 0.5) is None

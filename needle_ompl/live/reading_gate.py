@@ -4,9 +4,12 @@ A reading is rejected, with its reason, when its frame is not a rigid transform 
 rotation not orthonormal or its determinant not 1, within ``RIGID_TOLERANCE``), when it is older
 than the last accepted one (header time stamps, when the sender gives them), or when it is a
 jump the needle cannot make: farther from the last accepted reading than the advance commanded
-since then plus ``JUMP_SD`` sensor sd (``JUMP_FLOOR`` mm at least, for float32 and a noise-free
-sensor). Before the first step the reference is the insertion point, with ``START_SLACK`` mm
-more for the registration's error.
+since then plus ``JUMP_SD`` sd of the distance between two readings of one point (the sensor's
+sd per axis times sqrt(6): both readings are noisy, in three axes; ``JUMP_FLOOR`` mm at least,
+for float32 and a noise-free sensor). A reading of a needle that moved as commanded passes with
+probability 1 - 1e-15 or so; a 20 mm jump under 0.3 mm noise does not. Before the first step
+the reference is the insertion point, with ``START_SLACK`` mm more for the registration's
+error.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ class ReadingGate:
             return bad
         if stamp and self.last_stamp and stamp < self.last_stamp:
             return "older than the last reading"
-        allowed = advance + self.slack + max(JUMP_SD * self.sensor_sd, JUMP_FLOOR)
+        allowed = advance + self.slack + max(JUMP_SD * math.sqrt(6.0) * self.sensor_sd, JUMP_FLOOR)
         moved = float(np.linalg.norm(position - self.last))
         if not math.isfinite(moved) or moved > allowed:
             where = "the insertion point" if self.slack else "the last reading"
