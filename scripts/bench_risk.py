@@ -46,6 +46,10 @@ from needle_ompl.viz.simulation_figures import distribution_figure  # noqa: E402
 
 NOISE = ["--kappa-sd", "0.15", "--kappa-noise", "0.1", "--phi-sd", "0.05", "--sensor-sd", "0.3"]
 ARMS = ("force", "risk", "length")
+ARM_LOOP = {"force": ("--correction", "tree"), "risk": ("--correction", "local"),
+            "length": ("--correction", "tree")}
+"""Each arm's controller, given explicitly (the force and length baselines replan through the tree
+every 2 mm; the risk objective corrects locally every 10 mm)."""
 FRONTIER = (2.0, 5.0, 10.0, 20.0)
 CLI = str(Path(sys.executable).with_name("needle-ompl"))
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
@@ -193,8 +197,8 @@ def main() -> None:
     for name, scene, envs, budget in (("spheres", "spheres", args.envs, args.time),
                                       ("lung", "lung", 1, args.anatomy_time),
                                       ("chest CT", chest, 1, args.anatomy_time)):
-        recs = {arm: simulate(out / name.replace(" ", "_") / arm, scene, args, arm, envs, budget)
-                for arm in ARMS}
+        recs = {arm: simulate(out / name.replace(" ", "_") / arm, scene, args, arm, envs, budget,
+                              ARM_LOOP[arm]) for arm in ARMS}
         keep = sorted(set.intersection(*({r["scene"] for r in v} for v in recs.values())))[: args.scenes]
         groups[name] = {arm: [r for r in v if r["scene"] in keep] for arm, v in recs.items()}
     report: dict = {"args": vars(args), "shear": shear.to_dict(), "groups": {}}

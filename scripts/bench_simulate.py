@@ -7,7 +7,9 @@ On the first ``--scenes`` sphere scenes of the random generator (seeds 0.. of ``
 both objectives plan, and on the shipped lung phantom, ``--runs`` runs each: ``needle-ompl
 simulate`` closed loop with the force and the length objective, and the same plans open loop
 (the open-loop folders get the closed-loop folders' ``plans/``), all with the same run seeds, so
-every run meets the same needle and sensor noise in all four. Each configuration is one CLI
+every run meets the same needle and sensor noise in all four. The noise is a per-run curvature
+factor and tip sensing only, the controller tree replanning every 2 mm (``BASELINE``: the
+options are given, not the commands' defaults). Each configuration is one CLI
 process (resumable: rerunning continues). Prints the table of the README's Performance section
 (also ``OUT/table.md``, ``OUT/bench.json``) and writes the figures ``OUT/*_distributions.png``
 and ``OUT/*_paths.png``.
@@ -35,12 +37,18 @@ from needle_ompl.viz.simulation_figures import distribution_figure, paths_figure
 CONFIGS = (("force", "closed"), ("force", "open"), ("length", "closed"), ("length", "open"))
 
 
+BASELINE = ["--kappa-noise", "0", "--phi-sd", "0", "--correction", "tree"]
+"""What this benchmark measured before the commands' defaults became the risk study's protocol:
+no per-mm curvature noise, exact bevel angles, tree replanning every 2 mm."""
+
+
 def simulate(folder: Path, scene: str, args: argparse.Namespace, cost: str, loop: str, envs: int,
              time_budget: float) -> None:
     """One configuration through the CLI (continued if the folder holds part of it)."""
     cmd = [str(Path(sys.executable).with_name("needle-ompl")), "simulate", scene, "--runs", str(args.runs),
            "--time", str(time_budget), "--cost", cost, "--kappa-sd", str(args.kappa_sd),
-           "--sensor-sd", str(args.sensor_sd), "--workers", str(args.workers), "--out", str(folder)]
+           "--sensor-sd", str(args.sensor_sd), *BASELINE, "--workers", str(args.workers),
+           "--out", str(folder)]
     if scene == "spheres":
         cmd += ["--envs", str(envs)]
     if loop == "open":

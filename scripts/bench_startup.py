@@ -55,6 +55,12 @@ def timed(args: list[str], env: dict[str, str], cwd: str) -> tuple[float, subpro
     return wall, proc
 
 
+ZERO_NOISE_TREE = ["--kappa-sd", "0", "--kappa-noise", "0", "--phi-sd", "0", "--sensor-sd", "0",
+                   "--correction", "tree"]
+"""The ``simulate --plan`` run these figures measure (the command's defaults before they became
+the risk study's protocol), given explicitly."""
+
+
 def cli(*words: str) -> list[str]:
     return [sys.executable, "-m", "needle_ompl.cli", *words]
 
@@ -65,7 +71,7 @@ def commands(tmp: Path, plan: Path) -> dict[str, list[str]]:
                     "--out", str(tmp / "p.json")),
         "refine": cli("refine", str(plan), "--time", "0.5", "--out", str(tmp / "r.json")),
         "simulate": cli("simulate", str(SCENE), "--plan", str(plan), "--runs", "1", "--workers", "1",
-                        "--out", str(tmp / "sim")),
+                        *ZERO_NOISE_TREE, "--out", str(tmp / "sim")),
         "risk": cli("risk", str(plan), "--runs", "2", "--workers", "1"),
     }
 

@@ -43,9 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="least distance between the alternatives' entry points (default 20 mm)")
     parser.add_argument("--tree", action="store_true",
                         help="store RG-RRT's search tree in the plan (drawn by the viewer)")
-    from .risk_cmd import add_noise_arguments
+    from .risk_cmd import add_risk_arguments
 
-    add_noise_arguments(parser, "--risk-runs", None, "--risk-seed")
+    add_risk_arguments(parser, "--risk-runs", None, "--risk-seed")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,9 +73,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.risk_runs is not None and args.risk_runs < 1:
         raise InputError("--risk-runs", "", f"must be >= 1, got {args.risk_runs}")
-    spec = spec_from_args(args, args.risk_runs if args.risk_runs is not None else 1)
-    if args.risk_runs is None:
-        spec = None
+    execution = spec_from_args(args, args.risk_runs if args.risk_runs is not None else 1)
+    spec = None if args.risk_runs is None else execution
     if args.alternatives < 1:
         raise InputError("--alternatives", "", f"must be >= 1, got {args.alternatives}")
     from ..driver.alternatives import DEFAULT_SPACING
@@ -101,12 +100,10 @@ def run(args: argparse.Namespace) -> int:
 
     def plan_once(current) -> planning.PlanResult:
         if args.cost == "risk":
-            from ..simulation.needle import Uncertainty
             from ..simulation.risk_plan import plan_for_risk
 
-            noise = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
-            return plan_for_risk(current, args.planner, args.time, args.seed, args.epsilon, noise, args.alpha,
-                                 on_solution=show, keep_tree=args.tree, refine=args.refine,
+            return plan_for_risk(current, args.planner, args.time, args.seed, args.epsilon, execution.u,
+                                 args.alpha, on_solution=show, keep_tree=args.tree, refine=args.refine,
                                  threads=threads, iterations=args.iterations)
         return planning.plan(current, args.cost, args.planner, args.time, args.seed, args.epsilon, show,
                              keep_tree=args.tree, refine=args.refine, threads=threads,
@@ -132,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"risk: {describe(plan['risk'])}")
         plans.append(plan)
         _report(scene, result, plan, args, load_time, rank if len(results) > 1 else None)
+        _warn_above_shear(scene, plan, rank if len(results) > 1 else None)
     if out is not None:
         from ..driver.alternatives import numbered
 
@@ -144,6 +142,18 @@ def run(args: argparse.Namespace) -> int:
 
         view_plans(solved, scene)
     return 0 if solved else 3
+
+
+def _warn_above_shear(scene, plan, rank: int | None) -> None:
+    """One line on stderr when the plan's own bottleneck passes the shear threshold median."""
+    from .risk_cmd import above_shear
+
+    if not plan["solved"]:
+        return
+    flag = above_shear(plan["max_force"], scene.force_model.f_shear, plan.get("nominal_p_damage"))
+    if flag:
+        which = "" if rank is None else f" (alternative {rank})"
+        print(f"warning{which}: {flag}", file=sys.stderr)
 
 
 def _check_cost(args: argparse.Namespace) -> None:

@@ -1,11 +1,13 @@
 """`needle-ompl risk PLAN.json`: the distribution of a plan's executed peak f_perp under noise.
 
     risk PLAN.json [--kappa-sd S] [--kappa-noise S2] [--phi-sd A] [--sensor-sd E]
-         [--loop closed|open] [--correction tree|local] [--runs K] [--alpha 0.9]
-         [--params FILE] [--seed N] [--workers W] [--json]
+         [--loop closed|open] [--correction local|tree] [--replan-every MM] [--runs K]
+         [--alpha 0.9] [--params FILE] [--seed N] [--workers W] [--json]
 
-``plan SCENE --risk-runs K`` takes the same options (``--risk-seed`` for ``--seed``) and writes
-the block into the plan file as ``risk``.
+The noise and controller options and their defaults are ``simulate``'s
+(:mod:`.noise_options`), so ``risk PLAN --seed N`` and ``simulate SCENE --plan PLAN --seed N``
+with the same options execute the same runs. ``plan SCENE --risk-runs K`` takes the same
+options (``--risk-seed`` for ``--seed``) and writes the block into the plan file as ``risk``.
 
 The plan's own scene file (``scene.source``) must exist and be the scene the plan was made on.
 See :mod:`needle_ompl.simulation.risk`.
@@ -20,24 +22,18 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
-from .noise_options import add_uncertainty_arguments
+from .noise_options import add_execution_arguments, execution_from_args
+from .noise_options import describe as describe_execution
 
 
-def add_noise_arguments(parser: argparse.ArgumentParser, runs_flag: str = "--runs",
-                        runs_default: int | None = 200, seed_flag: str = "--seed") -> None:
-    """The noise and controller options of ``risk`` (also ``plan --risk-runs``)."""
+def add_risk_arguments(parser: argparse.ArgumentParser, runs_flag: str = "--runs",
+                       runs_default: int | None = 200, seed_flag: str = "--seed") -> None:
+    """The options of ``risk`` (also ``plan --risk-runs``): runs, the shared noise and controller
+    options (:mod:`.noise_options`), the CVaR level, seed and workers."""
     parser.add_argument(runs_flag, type=int, default=runs_default, metavar="K",
                         help=f"executions (default {runs_default})" if runs_default else
                         "estimate the plan's risk from K executions and write it into the plan")
-    add_uncertainty_arguments(parser, 0.15, 0.1, 0.05, 0.3)
-    parser.add_argument("--loop", choices=("closed", "open"), default="closed")
-    parser.add_argument("--correction", choices=("tree", "local"), default="local",
-                        help="closed loop's corrections (see simulate; default local)")
-    parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
-                        help="closed loop: insertion between replans (default 10 with local "
-                        "correction, 2 with the tree)")
-    parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",
-                        help="closed loop: longest tree replan (default 0.1)")
+    add_execution_arguments(parser)
     parser.add_argument("--alpha", type=float, default=0.9, help="CVaR level in (0, 1) (default 0.9)")
     parser.add_argument(seed_flag, dest="risk_seed", type=int, default=0,
                         help="seed of the executions (default 0)")
@@ -46,7 +42,7 @@ def add_noise_arguments(parser: argparse.ArgumentParser, runs_flag: str = "--run
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("plan", metavar="PLAN.json")
-    add_noise_arguments(parser)
+    add_risk_arguments(parser)
     parser.add_argument("--params", metavar="FILE",
                         help="force model (e.g. a shear-probability fit) instead of the scene's")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -55,16 +51,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def spec_from_args(args: argparse.Namespace, runs: int):
     from ..simulation.needle import Uncertainty
     from ..simulation.risk import RiskSpec
-    from ..simulation.run import LOCAL_REPLAN_EVERY, Loop
+    from ..simulation.run import Loop
 
-    local = args.correction == "local"
-    every = args.replan_every if args.replan_every is not None else (LOCAL_REPLAN_EVERY if local else 2.0)
-    for flag, value in (("--replan-every", every), ("--replan-time", args.replan_time)):
+    ex = execution_from_args(args)
+    for flag, value in (("--replan-every", ex["replan_every"]), ("--replan-time", ex["replan_time"])):
         if not (math.isfinite(value) and value > 0):
             raise InputError(flag, "", f"must be a positive number, got {value}")
-    spec = RiskSpec(Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd),
-                    Loop(every, args.replan_time, args.loop == "open", local), runs, args.alpha,
-                    args.risk_seed)
+    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local")
+    spec = RiskSpec(Uncertainty(ex["kappa_sd"], ex["kappa_noise"], ex["phi_sd"], ex["sensor_sd"]), loop,
+                    runs, args.alpha, args.risk_seed)
     spec.check()
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers", "", f"must be >= 1, got {args.workers}")
@@ -97,13 +92,26 @@ def plan_scene_file(plan: dict[str, Any], plan_file: str):
 
 
 def describe(block: dict[str, Any]) -> str:
+    """The summary line of a risk block: its statistics, the noise and controller that ran, and
+    a flag when the plan's own bottleneck already passes the shear threshold median."""
     lo, hi = block["cvar_ci"]
     dmg = "n/a" if block["p_damage"] is None else f"{100 * block['p_damage']:.1f} %"
+    flag = above_shear(block["nominal_peak"], block["f_shear"], block["nominal_p_damage"])
     return (f"{block['runs']} {block['noise']['loop']}-loop executions: peak f_perp median "
             f"{block['peak_median']:.2f}, q90 {block['peak_q90']:.2f}, CVaR{round(100 * block['alpha'])} "
             f"{block['cvar']:.2f} [{lo:.2f}, {hi:.2f}] mN/mm; P(damage) {dmg}; P(contact) "
             f"{100 * block['p_contact']:.1f} %; target error median {block['target_error_median']:.3f} mm, "
-            f"q90 {block['target_error_q90']:.3f}")
+            f"q90 {block['target_error_q90']:.3f}; {describe_execution(block['noise'])}"
+            + (f"; {flag}" if flag else ""))
+
+
+def above_shear(nominal: float | None, f_shear: float | None, p_damage: float | None) -> str:
+    """``plan above the shear threshold: nominal peak 19.6 > median 17.6 mN/mm, nominal P(damage)
+    73 %`` when the plan's own bottleneck passes the shear threshold median, else ''."""
+    if nominal is None or f_shear is None or nominal <= f_shear:
+        return ""
+    return (f"plan above the shear threshold: nominal peak {nominal:.1f} > median {f_shear:.1f} mN/mm, "
+            f"nominal P(damage) {100 * p_damage:.0f} %")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -3,10 +3,12 @@ force-aware replanning from the sensed tip (or open loop), many runs, resumable.
 
     simulate SCENE.yaml|lung|spheres --runs N (--time T | --plan PLAN.json) [--envs E]
              [--kappa-sd S] [--kappa-noise S2] [--phi-sd A] [--sensor-sd E] [--replan-every D]
-             [--replan-time R] [--cost force|length|risk] [--open-loop] [--correction tree|local]
-             [--seed K]
+             [--replan-time R] [--cost force|length|risk] [--loop closed|open | --open-loop]
+             [--correction local|tree] [--seed K]
              [--workers W | --scheduler ADDR] --out DIR [--resume]
 
+The noise and controller options and their defaults are ``risk``'s and ``plan --risk-runs``'
+(:mod:`.noise_options`).
 ``lung`` is the shipped lung phantom, ``spheres`` the paper's random sphere scenes (``--envs``
 of them, seeds K + i). DIR gets ``plans/``, ``results.jsonl`` (a record per run, kept on Ctrl-C),
 ``summary.json`` and ``paths.png`` (executed insertions over the plan of scene 0).
@@ -18,7 +20,7 @@ import argparse
 from pathlib import Path
 
 from ..errors import InputError
-from .noise_options import add_uncertainty_arguments
+from .noise_options import add_execution_arguments, describe, execution_from_args
 from .sphere_options import add_protocol_arguments, protocol_from_args
 
 
@@ -31,17 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--envs", type=int, default=1, help="sphere scenes (with 'spheres'; default 1)")
     parser.add_argument("--cost", choices=("force", "length", "risk"), default="force",
                         help="objective of the initial plan and of every replan (default force); risk: "
-                        "the force plan of least executed CVaR90 under this noise, corrected locally")
-    add_uncertainty_arguments(parser, 0.0, 0.0, 0.0, 0.0)
-    parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
-                        help="insertion between replans (default 2; 10 with local correction)")
-    parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",
-                        help="longest replan; past it the previous plan is kept (default 0.1)")
-    parser.add_argument("--open-loop", action="store_true", help="execute the initial plan unchanged")
-    parser.add_argument("--correction", choices=("tree", "local"), default=None,
-                        help="closed loop: replan through the tree every time (default), or first "
-                        "correct the rest of the plan locally, its curvature where the shaft is least "
-                        "loaded (default with --cost risk)")
+                        "the force plan of least executed CVaR90 under this noise")
+    add_execution_arguments(parser)
     parser.add_argument("--plan", metavar="PLAN.json", help="execute this plan instead of planning "
                         "(a scene file only)")
     parser.add_argument("--seed", type=int, default=0, help="seed of plans and runs (default 0)")
@@ -60,18 +53,14 @@ def simulation_from_args(args: argparse.Namespace):
     scene = {"lung": default_lung_scene()}.get(args.scene, args.scene)
     if scene != SPHERES:
         scene = str(Path(scene).resolve())
-    from ..simulation.run import LOCAL_REPLAN_EVERY
-
     protocol = protocol_from_args(args).changes() if scene == SPHERES else None
     if args.time is None and args.plan is None:
         raise InputError("--time", "", "required unless --plan gives the plan")
-    correction = args.correction or ("local" if args.cost == "risk" else "tree")
-    every = args.replan_every if args.replan_every is not None else (
-        LOCAL_REPLAN_EVERY if correction == "local" else 2.0)
+    ex = execution_from_args(args)
     return Simulation(scene, args.runs, args.time if args.time is not None else 1.0, args.envs, args.cost,
-                      args.seed, args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd, every,
-                      args.replan_time, args.open_loop, protocol,
-                      None if args.plan is None else str(Path(args.plan).resolve()), correction)
+                      args.seed, ex["kappa_sd"], ex["kappa_noise"], ex["phi_sd"], ex["sensor_sd"],
+                      ex["replan_every"], ex["replan_time"], ex["loop"] == "open", protocol,
+                      None if args.plan is None else str(Path(args.plan).resolve()), ex["correction"])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,6 +92,21 @@ def run(args: argparse.Namespace) -> int:
           f"{s['collisions']['contact']}, margin in {s['collisions']['margin']}; peak f_perp median "
           f"{pf['median']:.3f} mN/mm, CVaR90 {pf['cvar90']:.3f}"
           + ("" if s["sheared"] is None else f"; sheared {100 * s['sheared']:.0f} %")
-          + ("" if hz is None else f"; replanning {hz['median']:.0f} Hz median, {hz['min']:.0f} Hz min"))
+          + ("" if hz is None else f"; replanning {hz['median']:.0f} Hz median, {hz['min']:.0f} Hz min")
+          + f"; {describe(s['noise'])}" + above_shear_flag(s["plans_above_shear"], sim.envs))
     print(f"summary {out / 'summary.json'}" + (f"; figure {figure}" if figure else ""))
     return 0
+
+
+def above_shear_flag(above: list[dict] | None, scenes: int) -> str:
+    """'' when no executed plan's own bottleneck passes the shear threshold median; else the one
+    plan's flag (:func:`.risk_cmd.above_shear`) or how many of the scenes' plans do."""
+    from .risk_cmd import above_shear
+
+    if not above:
+        return ""
+    if scenes == 1:
+        a = above[0]
+        return "; " + above_shear(a["plan_max_force"], a["f_shear"], a["plan_p_damage"])
+    which = ", ".join(str(a["scene"]) for a in above)
+    return f"; {len(above)} of {scenes} plans above the shear threshold median (scenes {which})"

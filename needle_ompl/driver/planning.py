@@ -2,8 +2,10 @@
 
 Plan file (``format: needle-ompl/plan``, version 1) = a path file (so ``needle-ompl force``
 reads it) plus ``solved``, ``points`` (centreline base -> tip, <= 0.5 mm apart), ``max_force``
-(bottleneck cost, mN/mm), ``insertion_force`` (mN), ``shear_depth`` (mm or null), ``length``
-(mm), ``entry`` (where the needle enters: ``point``, ``normal`` the inward skin normal or the
+(bottleneck cost, mN/mm), ``nominal_p_damage`` (P(damage | max_force) under the force model's
+shear threshold, :meth:`needle_ompl.params.ForceParams.p_damage`; null without ``f_shear`` or a
+path; optional: older files lack it), ``insertion_force`` (mN), ``shear_depth`` (mm or null),
+``length`` (mm), ``entry`` (where the needle enters: ``point``, ``normal`` the inward skin normal or the
 patch's / cone's axis, null without one, ``angle`` between the needle and it, rad),
 ``objective``, ``refine`` (whether every solution was refined), ``planner``, ``seed``,
 ``time_budget``, ``epsilon``, ``cost`` (the objective's cost of the plan, in its unit; null
@@ -284,16 +286,18 @@ def path_fields(s: Scene, p: NeedlePath | None, closest: bool = True) -> dict[st
     ``segments``, ``points``, the forces, ``length``, ``entry`` and (with ``closest``) the
     closest approaches; empty or null without a path."""
     if p is None:
-        out: dict[str, Any] = {"segments": [], "points": [], "max_force": None, "insertion_force": None,
-                               "shear_depth": None, "length": None, "entry": None}
+        out: dict[str, Any] = {"segments": [], "points": [], "max_force": None, "nominal_p_damage": None,
+                               "insertion_force": None, "shear_depth": None, "length": None, "entry": None}
         return out | ({"closest": []} if closest else {})
     body = p.to_dict()
     model = s.force_model
+    peak = force.bottleneck_cost(p.curvature, p.length, model, p.tissue)
     out = {
         "start": body["start"],
         "segments": body["segments"],
         "points": p.sample(POINT_SPACING).points.tolist(),
-        "max_force": force.bottleneck_cost(p.curvature, p.length, model, p.tissue),
+        "max_force": peak,
+        "nominal_p_damage": model.p_damage(peak),
         "insertion_force": force.insertion_force(p.curvature, p.length, model, p.tissue),
         "shear_depth": None if model.f_shear is None
         else force.shear_depth(p.curvature, p.length, model, model.f_shear, p.tissue),

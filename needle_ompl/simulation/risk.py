@@ -8,7 +8,10 @@ each executed shaft, :func:`.outcome.outcome`): median, q90, CVaR_alpha (the mea
 ceil((1 - alpha) K), :func:`cvar`) with a percentile bootstrap interval (``BOOTSTRAP``
 resamples, 95 %), P(damage) = the mean of P(damage | peak) (the log-normal CDF when the force
 model has ``f_shear_log_sd``, else the share of runs whose peak passes ``f_shear``), P(contact)
-and the target error's median and q90.
+and the target error's median and q90; beside them each run's peak and target error (run
+order), the plan's own (nominal) bottleneck under the same force model, the model's shear
+threshold median ``f_shear`` and the nominal P(damage | the nominal bottleneck), and the
+``noise`` and controller that ran (:meth:`RiskSpec.to_dict`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from .run import Loop
 BOOTSTRAP = 2000
 """Bootstrap resamples of the CVaR interval."""
 KEYS = ("runs", "alpha", "peak_median", "peak_q90", "cvar", "cvar_ci", "p_damage", "p_contact",
-        "target_error_median", "target_error_q90")
+        "target_error_median", "target_error_q90", "peaks", "target_errors", "nominal_peak", "f_shear",
+        "nominal_p_damage", "noise")
 """The risk block's fields (``risk --json``, a plan file's ``risk``)."""
 
 
@@ -155,7 +159,19 @@ def assess(scene_file: str, plan: dict[str, Any], spec: RiskSpec, params_file: s
     else:
         with get_context("fork").Pool(workers, initializer=quiet_worker) as pool:
             out += pool.starmap(execute, jobs[1:], chunksize=max(1, len(jobs) // (8 * workers)))
-    block = statistics(np.array([o["peak"] for o in out]), np.array([o["error"] for o in out]),
-                       np.array([o["contact"] for o in out]), spec.alpha, scene.force_model, spec.seed)
-    block["noise"] = spec.to_dict()
+    peaks, errors = [o["peak"] for o in out], [o["error"] for o in out]
+    block = statistics(np.array(peaks), np.array(errors), np.array([o["contact"] for o in out]), spec.alpha,
+                       scene.force_model, spec.seed)
+    nominal, model = nominal_peak(scene_file, params_file, segments), scene.force_model
+    block.update({"peaks": peaks, "target_errors": errors, "nominal_peak": nominal, "f_shear": model.f_shear,
+                  "nominal_p_damage": model.p_damage(nominal), "noise": spec.to_dict()})
     return block
+
+
+def nominal_peak(scene_file: str, params_file: str | None, segments: dict[str, Any]) -> float:
+    """The plan's own bottleneck f_perp (mN/mm) under the force model the executions use."""
+    from .outcome import outcome
+
+    problem = _problem(scene_file, "force", params_file)
+    plan = _plan(json.dumps(segments), problem.scene.needle.kappa_max)
+    return float(outcome(problem, plan, shear=False)[1]["peak_force"])

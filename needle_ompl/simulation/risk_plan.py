@@ -7,7 +7,7 @@ last ``CANDIDATES`` solutions within ``SLACK`` of the best nominal bottleneck ar
 for every candidate, so the comparison is paired) and the one with the lowest CVaR_alpha of the
 executed peak is the plan. The ranking's time is reported apart (``stats.ranking_time``) and is
 not part of the search budget. Execution: the closed loop corrects locally
-(:mod:`.correction`), every ``LOCAL_REPLAN_EVERY`` mm (:mod:`.run`).
+(:mod:`.correction`), every ``defaults.REPLAN_EVERY['local']`` mm (:mod:`.defaults`).
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ import numpy as np
 
 from ..path import NeedlePath
 from ..problem import NeedleProblem
+from . import defaults
 from .needle import Uncertainty
 from .risk import cvar
-from .run import LOCAL_REPLAN_EVERY, Loop, simulate
+from .run import Loop, simulate
 
 CANDIDATES = 4
 """Most solutions of the search ranked by their executed risk."""
@@ -29,10 +30,10 @@ SLACK = 0.25
 """Candidates' nominal bottleneck is at most this fraction above the best's."""
 RANK_RUNS = 16
 """Executions per candidate."""
-RISK_LOOP = Loop(replan_every=LOCAL_REPLAN_EVERY, local=True)
-"""The risk objective's closed loop."""
-DEFAULT_NOISE = Uncertainty(0.15, 0.1, 0.05, 0.3)
-"""Noise a risk plan is ranked under unless told otherwise (the README's risk study)."""
+RISK_LOOP = Loop(defaults.REPLAN_EVERY["local"], defaults.REPLAN_TIME, local=True)
+"""The risk objective's closed loop (the default controller, :mod:`.defaults`)."""
+DEFAULT_NOISE = Uncertainty(**defaults.NOISE)
+"""Noise a risk plan is ranked under unless told otherwise (the default noise, :mod:`.defaults`)."""
 
 
 def executed_peaks(problem: NeedleProblem, path: NeedlePath, u: Uncertainty, loop: Loop, seeds

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..path import write_json_atomic
+from ..simulation import defaults
 from ..simulation.risk import cvar
 from .jobs import ResultsFile, open_folder, quiet_worker, run_jobs
 
@@ -50,7 +51,8 @@ locally first."""
 
 @dataclass(frozen=True)
 class Simulation:
-    """What a simulation runs (module docstring); lengths mm, angles rad, times s."""
+    """What a simulation runs (module docstring); lengths mm, angles rad, times s. The noise and
+    controller default to :mod:`needle_ompl.simulation.defaults`, as the commands' options do."""
 
     scene: str
     runs: int
@@ -58,16 +60,16 @@ class Simulation:
     envs: int = 1
     cost: str = "force"
     seed: int = 0
-    kappa_sd: float = 0.0
-    kappa_noise: float = 0.0
-    phi_sd: float = 0.0
-    sensor_sd: float = 0.0
-    replan_every: float = 2.0
-    replan_time: float = 0.1
-    open_loop: bool = False
+    kappa_sd: float = defaults.NOISE["kappa_sd"]
+    kappa_noise: float = defaults.NOISE["kappa_noise"]
+    phi_sd: float = defaults.NOISE["phi_sd"]
+    sensor_sd: float = defaults.NOISE["sensor_sd"]
+    replan_every: float = defaults.REPLAN_EVERY[defaults.CORRECTION]
+    replan_time: float = defaults.REPLAN_TIME
+    open_loop: bool = defaults.LOOP == "open"
     protocol: dict[str, Any] | None = None
     plan: str | None = None
-    correction: str = "tree"
+    correction: str = defaults.CORRECTION
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
@@ -80,8 +82,15 @@ class Simulation:
     def loop(self):
         from ..simulation.run import Loop
 
-        return Loop(self.replan_every, self.replan_time, self.open_loop,
-                    self.correction == "local" or self.cost == "risk")
+        return Loop(self.replan_every, self.replan_time, self.open_loop, self.correction == "local")
+
+    def noise(self) -> dict[str, Any]:
+        """The noise and controller run, as a risk block's ``noise``
+        (:meth:`needle_ompl.simulation.risk.RiskSpec.to_dict`)."""
+        return {"kappa_sd": self.kappa_sd, "kappa_noise": self.kappa_noise, "phi_sd": self.phi_sd,
+                "sensor_sd": self.sensor_sd, "loop": "open" if self.open_loop else "closed",
+                "correction": self.correction, "replan_every": self.replan_every,
+                "replan_time": self.replan_time, "seed": self.seed}
 
     def jobs(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(self.envs) for r in range(self.runs)]
@@ -196,7 +205,9 @@ def run_job(sim: Simulation, folder: str, index: int, run: int) -> dict[str, Any
     rec: dict[str, Any] = {"format": RECORD_FORMAT, "version": 1, "scene": index, "scene_name": scene.name,
                            "run": run, "seed": seed, "objective": sim.cost,
                            "loop": "open" if sim.open_loop else "closed", "planned": path is not None,
-                           "plan_max_force": planned_cost, "f_shear": scene.force_model.f_shear}
+                           "plan_max_force": planned_cost, "f_shear": scene.force_model.f_shear,
+                           "plan_p_damage": None if planned_cost is None
+                           else scene.force_model.p_damage(planned_cost)}
     if path is None:
         return rec
     problem = _problem(sim, index)
@@ -262,6 +273,7 @@ def load_simulation(folder: Path) -> tuple[Simulation, list[dict[str, Any]]]:
     if obj.get("format") != DEFINITION_FORMAT:
         raise InputError(str(spec), "format", f"expected {DEFINITION_FORMAT!r}")
     names = {f.name for f in fields(Simulation)}
+    obj.setdefault("correction", "local" if obj.get("cost") == "risk" else "tree")  # what older files ran
     return Simulation(**{k: v for k, v in obj.items() if k in names}), results_file(folder).read()
 
 
@@ -286,16 +298,32 @@ def run_simulation(sim: Simulation, folder: Path, *, resume: bool = False, worke
     finally:
         records = results.read()
         summary = summarise(records, total)
+        summary["noise"] = sim.noise()
         summary["simulation"] = sim.to_dict()
         write_json_atomic(folder / SUMMARY, summary)
     return summary
+
+
+def above_shear(records: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
+    """The scenes whose executed plan's own bottleneck (``plan_max_force``) passes the shear
+    threshold median ``f_shear``, each ``{scene, plan_max_force, f_shear, plan_p_damage}``
+    (scene order); None without ``f_shear``."""
+    if not records or records[0]["f_shear"] is None:
+        return None
+    first = {}
+    for r in records:
+        first.setdefault(r["scene"], r)
+    return [{"scene": i, "plan_max_force": r["plan_max_force"], "f_shear": r["f_shear"],
+             "plan_p_damage": r.get("plan_p_damage")}
+            for i, r in sorted(first.items()) if r["plan_max_force"] > r["f_shear"]]
 
 
 def summarise(records: list[dict[str, Any]], total: int) -> dict[str, Any]:
     """The summary of a simulation's records (module docstring of :mod:`.simulations`)."""
     done = [r for r in records if r.get("planned")]
     out: dict[str, Any] = {"format": SUMMARY_FORMAT, "version": 1, "runs": len(done),
-                           "unplanned": len(records) - len(done), "complete": len(records) == total}
+                           "unplanned": len(records) - len(done), "complete": len(records) == total,
+                           "plans_above_shear": above_shear(done)}
     if not done:
         return out
     err = np.array([r["target_error"] for r in done])
