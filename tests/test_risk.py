@@ -4,16 +4,20 @@ sorted-sample computation, zero noise against the plan's own bottleneck, the sam
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import norm
+import yaml
+from scipy.stats import lognorm, norm
 
 from needle_ompl import params
 from needle_ompl.cli import main
+from needle_ompl.commands.noise_options import describe as describe_execution
 from needle_ompl.simulation.risk import KEYS, cvar, statistics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,31 +71,54 @@ def test_zero_noise_gives_the_plans_own_bottleneck(planned, capsys):
     assert block["p_contact"] == 0.0 and block["target_error_q90"] < 1e-6
 
 
+EXECUTIONS = {
+    "defaults": ([], []),
+    "tree, explicit noise": (["--kappa-sd", "0.1", "--kappa-noise", "0", "--phi-sd", "0.02", "--sensor-sd",
+                              "0.2", "--correction", "tree", "--replan-every", "6"], None),
+    "open loop, both spellings": (["--kappa-sd", "0.2", "--loop", "open"],
+                                  ["--kappa-sd", "0.2", "--open-loop"]),
+}
+
+
 @pytest.mark.slow
-def test_risk_runs_the_executions_of_simulate(planned, tmp_path, capsys):
-    """``risk --seed 7`` and ``simulate --plan --seed 7`` with the same noise and controller
-    execute the same runs: the same statistics from their peaks and errors."""
-    assert main(["risk", str(planned), "--runs", "4", "--seed", "7", *NOISE, "--workers", "2", "--json"]) == 0
+@pytest.mark.parametrize("name", sorted(EXECUTIONS))
+def test_risk_and_simulate_plan_execute_the_same_runs(planned, tmp_path, capsys, name):
+    """``risk --seed 7`` and ``simulate --plan --seed 7`` with the same options (none: the shared
+    defaults) execute the same runs: run for run the same peak and target error."""
+    risk_args, sim_args = EXECUTIONS[name]
+    sim_args = risk_args if sim_args is None else sim_args
+    runs = "2" if "tree" in name else "3"
+    assert main(["risk", str(planned), "--runs", runs, "--seed", "7", *risk_args, "--workers", "2",
+                 "--json"]) == 0
     block = json.loads(capsys.readouterr().out)
     out = tmp_path / "sim"
-    assert main(["simulate", str(SCENE), "--plan", str(planned), "--runs", "4", "--seed", "7", *NOISE,
-                 "--correction", "local", "--workers", "1", "--out", str(out)]) == 0
-    recs = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    peaks = np.array([r["peak_force"] for r in recs])
-    errors = np.array([r["target_error"] for r in recs])
-    assert block["peak_median"] == pytest.approx(np.median(peaks), rel=1e-12)
-    assert block["cvar"] == pytest.approx(peaks.max(), rel=1e-12)
-    assert block["target_error_median"] == pytest.approx(np.median(errors), rel=1e-12)
+    assert main(["simulate", str(SCENE), "--plan", str(planned), "--runs", runs, "--seed", "7", *sim_args,
+                 "--workers", "1", "--out", str(out)]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    recs = sorted((json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()),
+                  key=lambda r: r["run"])
+    assert np.allclose(block["peaks"], [r["peak_force"] for r in recs], rtol=1e-9, atol=1e-9)
+    assert np.allclose(block["target_errors"], [r["target_error"] for r in recs], rtol=1e-9, atol=1e-9)
     assert block["p_contact"] == pytest.approx(np.mean([r["contact"] for r in recs]))
+    # both name what ran, alike: the risk block and summary.json, the two summary lines
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["noise"] == block["noise"]
+    assert describe_execution(block["noise"]) in line and line.endswith(describe_execution(block["noise"]))
+    if name == "defaults":
+        assert block["noise"] == {"kappa_sd": 0.15, "kappa_noise": 0.1, "phi_sd": 0.05, "sensor_sd": 0.3,
+                                  "loop": "closed", "correction": "local", "replan_every": 10.0,
+                                  "replan_time": 0.1, "seed": 7}
 
 
 def test_plan_risk_runs_writes_the_block(tmp_path, capsys):
     out = tmp_path / "p.json"
     assert main(["plan", str(SCENE), "--time", "0.3", "--risk-runs", "3", *NOISE, "--workers", "1",
                  "--out", str(out)]) == 0
-    assert "risk:" in capsys.readouterr().out
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("risk:"))
     block = json.loads(out.read_text())["risk"]
     assert set(KEYS) <= set(block) and block["runs"] == 3 and block["noise"]["loop"] == "closed"
+    assert line.endswith("noise: kappa-sd 0.15 kappa-noise 0.1 phi-sd 0.05 sensor-sd 0.3; "
+                         "controller: local correction every 10 mm")
 
 
 @pytest.mark.parametrize(("args", "names"), [
@@ -168,3 +195,58 @@ def test_experiment_takes_the_risk_objective_as_a_third_arm(tmp_path):
         assert risk["max_force"] == pytest.approx(best["max_force"], rel=1e-9)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["risk"]["solved"] == 1
+
+
+@pytest.fixture(scope="module")
+def above_shear(tmp_path_factory):
+    """A scene whose shear threshold median (log-sd 0.2) lies at 0.8x a plan's bottleneck, and that
+    plan made on it (the same seed and iterations give the same plan: the threshold does not
+    steer the search), with what ``plan`` printed on stderr."""
+    folder = tmp_path_factory.mktemp("shear")
+    budget = ["--iterations", "3000", "--threads", "1", "--seed", "2"]
+    first = folder / "first.json"
+    assert main(["plan", str(SCENE), *budget, "--out", str(first)]) == 0
+    peak = json.loads(first.read_text())["max_force"]
+    body = yaml.safe_load(SCENE.read_text())
+    body["force_model"] = {**params.PRESETS["shear-double"].to_dict(), "f_shear": 0.8 * peak,
+                           "f_shear_log_sd": 0.2}
+    scene = folder / "low_shear.yaml"
+    scene.write_text(yaml.safe_dump(body))
+    plan = folder / "plan.json"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["plan", str(scene), *budget, "--out", str(plan)]) == 0
+    return scene, plan, 0.8 * peak, err.getvalue()
+
+
+def test_a_plan_above_the_shear_threshold_says_so(above_shear, planned, tmp_path, capsys):
+    scene, plan_file, median, stderr = above_shear
+    plan = json.loads(plan_file.read_text())
+    cdf = float(lognorm.cdf(plan["max_force"], s=0.2, scale=median))
+    assert plan["max_force"] > median and 0.5 < cdf < 1.0
+    assert plan["nominal_p_damage"] == pytest.approx(cdf, rel=1e-9)
+    warnings = [x for x in stderr.splitlines() if x.strip()]
+    assert warnings == [f"warning: plan above the shear threshold: nominal peak {plan['max_force']:.1f} > "
+                        f"median {median:.1f} mN/mm, nominal P(damage) {100 * cdf:.0f} %"]
+    # a plan below it: no flag, its nominal P(damage) the step of a threshold without log-sd
+    below = json.loads(planned.read_text())
+    assert below["nominal_p_damage"] == float(below["max_force"] > 17.6) == 0.0
+    # risk reads a plan without the field (older files) and flags it from its own bottleneck
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps({k: v for k, v in plan.items() if k != "nominal_p_damage"}))
+    quick = ["--runs", "2", "--loop", "open", "--workers", "1"]
+    assert main(["risk", str(old), *quick, "--json"]) == 0
+    block = json.loads(capsys.readouterr().out)
+    assert block["nominal_peak"] == pytest.approx(plan["max_force"], rel=1e-9)
+    assert block["f_shear"] == pytest.approx(median)
+    assert block["nominal_p_damage"] == pytest.approx(cdf, rel=1e-9)
+    assert main(["risk", str(plan_file), *quick]) == 0
+    assert capsys.readouterr().out.strip().endswith(warnings[0].removeprefix("warning: "))
+    out = tmp_path / "sim"
+    assert main(["simulate", str(scene), "--plan", str(plan_file), *quick[:-2], "--workers", "1",
+                 "--out", str(out)]) == 0
+    assert capsys.readouterr().out.splitlines()[0].endswith(warnings[0].removeprefix("warning: "))
+    above = json.loads((out / "summary.json").read_text())["plans_above_shear"]
+    assert [a["scene"] for a in above] == [0]
+    assert above[0]["plan_max_force"] == pytest.approx(plan["max_force"], rel=1e-9)
+    assert above[0]["plan_p_damage"] == pytest.approx(cdf, rel=1e-9)
