@@ -18,7 +18,7 @@ from scipy.stats import lognorm, norm
 from needle_ompl import params
 from needle_ompl.cli import main
 from needle_ompl.commands.noise_options import describe as describe_execution
-from needle_ompl.simulation.risk import KEYS, cvar, statistics
+from needle_ompl.simulation.risk import BLOCK_KEYS, KEYS, cvar, statistics
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenes" / "default.yaml"
@@ -73,8 +73,11 @@ def test_zero_noise_gives_the_plans_own_bottleneck(planned, capsys):
 
 EXECUTIONS = {
     "defaults": ([], []),
+    # the tree loop's replans stop at --replan-time of wall clock: a budget no replan reaches here
+    # (they end on their counted extensions) makes its runs reproducible on a loaded machine
     "tree, explicit noise": (["--kappa-sd", "0.1", "--kappa-noise", "0", "--phi-sd", "0.02", "--sensor-sd",
-                              "0.2", "--correction", "tree", "--replan-every", "6"], None),
+                              "0.2", "--correction", "tree", "--replan-every", "6", "--replan-time", "30"],
+                             None),
     "open loop, both spellings": (["--kappa-sd", "0.2", "--loop", "open"],
                                   ["--kappa-sd", "0.2", "--open-loop"]),
 }
@@ -116,7 +119,7 @@ def test_plan_risk_runs_writes_the_block(tmp_path, capsys):
                  "--out", str(out)]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("risk:"))
     block = json.loads(out.read_text())["risk"]
-    assert set(KEYS) <= set(block) and block["runs"] == 3 and block["noise"]["loop"] == "closed"
+    assert set(BLOCK_KEYS) <= set(block) and block["runs"] == 3 and block["noise"]["loop"] == "closed"
     assert line.endswith("noise: kappa-sd 0.15 kappa-noise 0.1 phi-sd 0.05 sensor-sd 0.3; "
                          "controller: local correction every 10 mm")
 

@@ -31,9 +31,10 @@ from .run import Loop
 BOOTSTRAP = 2000
 """Bootstrap resamples of the CVaR interval."""
 KEYS = ("runs", "alpha", "peak_median", "peak_q90", "cvar", "cvar_ci", "p_damage", "p_contact",
-        "target_error_median", "target_error_q90", "peaks", "target_errors", "nominal_peak", "f_shear",
-        "nominal_p_damage", "noise")
-"""The risk block's fields (``risk --json``, a plan file's ``risk``)."""
+        "target_error_median", "target_error_q90")
+"""The statistics of a risk block (:func:`statistics`)."""
+BLOCK_KEYS = (*KEYS, "peaks", "target_errors", "nominal_peak", "f_shear", "nominal_p_damage", "noise")
+"""The risk block's fields (``risk --json``, a plan file's ``risk``; :func:`assess`)."""
 
 
 @dataclass(frozen=True)
