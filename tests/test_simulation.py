@@ -260,7 +260,9 @@ def test_summary_statistics_against_numpy():
     recs = [{"planned": True, "target_error": float(e), "peak_force": float(f), "target_angle": 0.01,
              "margin": bool(i % 7 == 0), "contact": bool(i % 11 == 0), "insertion_force": 100.0,
              "shear_depth": 10.0 if i % 5 == 0 else None, "f_shear": 17.6,
-             "replan_times": [0.01, 0.02], "replans": 2, "replan_outcomes": {"kept": 0}}
+             "replan_times": [0.01, 0.02], "replans": 2, "replan_outcomes": {"kept": 0},
+             "scene": i % 3, "plan_max_force": (5.0, 19.6, 17.6)[i % 3],
+             "plan_p_damage": (0.0, 1.0, 0.0)[i % 3]}
             for i, (e, f) in enumerate(zip(rng.uniform(0, 1, 40), rng.uniform(1, 10, 40), strict=True))]
     s = summarise(recs, 40)
     peaks = np.array([r["peak_force"] for r in recs])
@@ -270,6 +272,10 @@ def test_summary_statistics_against_numpy():
     assert s["collisions"] == {"margin": 6, "contact": 4}
     assert s["sheared"] == pytest.approx(8 / 40)
     assert s["replan_hz"]["median"] == pytest.approx(75.0) and s["replan_hz"]["min"] == pytest.approx(50.0)
+    # scene 1's plan passes the shear median; scene 2's only reaches it
+    assert s["plans_above_shear"] == [{"scene": 1, "plan_max_force": 19.6, "f_shear": 17.6,
+                                       "plan_p_damage": 1.0}]
+    assert summarise([{**r, "f_shear": None} for r in recs], 40)["plans_above_shear"] is None
 
 
 # -- the command -------------------------------------------------------------------------------
@@ -358,3 +364,14 @@ def test_missing_scene_file_is_refused(tmp_path):
                           "--out", str(tmp_path / "sim")], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "scene file not found" in res.stderr
     assert not (tmp_path / "sim").exists()
+
+
+def test_the_summary_line_flags_plans_above_the_shear_threshold():
+    from needle_ompl.commands.simulate_cmd import above_shear_flag
+
+    one = [{"scene": 0, "plan_max_force": 19.6, "f_shear": 17.6, "plan_p_damage": 0.7635}]
+    assert above_shear_flag(one, 1) == ("; plan above the shear threshold: nominal peak 19.6 > median "
+                                        "17.6 mN/mm, nominal P(damage) 76 %")
+    two = [{**one[0], "scene": 11}, {**one[0], "scene": 15}]
+    assert above_shear_flag(two, 20) == "; 2 of 20 plans above the shear threshold median (scenes 11, 15)"
+    assert above_shear_flag([], 20) == above_shear_flag(None, 1) == ""

@@ -45,7 +45,7 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
                         f"(default {defaults.LOOP})")
     parser.add_argument("--open-loop", dest="loop", action="store_const", const="open",
                         help="the same as --loop open")
-    parser.add_argument("--correction", choices=("local", "tree"), default=defaults.CORRECTION,
+    parser.add_argument("--correction", choices=("tree", "local"), default=defaults.CORRECTION,
                         help=f"{_CORRECTION_HELP} (default {defaults.CORRECTION})")
     every = ", ".join(f"{v:g} with {k} correction" for k, v in defaults.REPLAN_EVERY.items())
     parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
