@@ -375,3 +375,5 @@ def test_the_summary_line_flags_plans_above_the_shear_threshold():
     two = [{**one[0], "scene": 11}, {**one[0], "scene": 15}]
     assert above_shear_flag(two, 20) == "; 2 of 20 plans above the shear threshold median (scenes 11, 15)"
     assert above_shear_flag([], 20) == above_shear_flag(None, 1) == ""
+    # a resumed folder's older records carry no plan_p_damage (summarise gives None)
+    assert above_shear_flag([{**one[0], "plan_p_damage": None}], 1).endswith("median 17.6 mN/mm")

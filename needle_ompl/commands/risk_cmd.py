@@ -107,11 +107,12 @@ def describe(block: dict[str, Any]) -> str:
 
 def above_shear(nominal: float | None, f_shear: float | None, p_damage: float | None) -> str:
     """``plan above the shear threshold: nominal peak 19.6 > median 17.6 mN/mm, nominal P(damage)
-    73 %`` when the plan's own bottleneck passes the shear threshold median, else ''."""
+    76 %`` when the plan's own bottleneck passes the shear threshold median, else '' (without
+    ``p_damage``, from a record that predates it, the flag ends at the median)."""
     if nominal is None or f_shear is None or nominal <= f_shear:
         return ""
-    return (f"plan above the shear threshold: nominal peak {nominal:.1f} > median {f_shear:.1f} mN/mm, "
-            f"nominal P(damage) {100 * p_damage:.0f} %")
+    return (f"plan above the shear threshold: nominal peak {nominal:.1f} > median {f_shear:.1f} mN/mm"
+            + ("" if p_damage is None else f", nominal P(damage) {100 * p_damage:.0f} %"))
 
 
 def run(args: argparse.Namespace) -> int:
