@@ -1,5 +1,5 @@
-"""Options shared by ``steer`` and ``virtual-needle``: where the link is, the run's seed, and
-(``steer``) the closed loop's settings, which are ``simulate``'s."""
+"""Options shared by ``steer`` and ``virtual-needle``: where the link is and the run's seed; the
+noise and controller options are ``simulate``'s (:mod:`.noise_options`)."""
 
 from __future__ import annotations
 
@@ -23,30 +23,17 @@ def add_seed_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run index (default 0)")
 
 
-def add_loop_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cost", choices=("force", "risk"), default="force",
-                        help="objective of the replans (risk: corrected locally, as in simulate)")
-    parser.add_argument("--correction", choices=("tree", "local"), default=None,
-                        help="replan through the tree (default) or correct locally first (default with "
-                        "--cost risk); only local correction replays exactly (tree replans are timed)")
-    parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
-                        help="insertion between replans (default 2; 10 with local correction)")
-    parser.add_argument("--replan-time", type=float, default=0.1, metavar="S",
-                        help="longest tree replan (default 0.1)")
-    parser.add_argument("--open-loop", action="store_true", help="execute the plan unchanged")
-
-
 def loop_of(args: argparse.Namespace):
-    """(Loop, correction name) of the loop options."""
-    from ..simulation.controller import LOCAL_REPLAN_EVERY, Loop
+    """(Loop, correction name) of the controller options (:mod:`.noise_options`), checked."""
+    from ..simulation.controller import Loop
+    from .noise_options import execution_from_args
 
-    correction = args.correction or ("local" if args.cost == "risk" else "tree")
-    every = args.replan_every if args.replan_every is not None else (
-        LOCAL_REPLAN_EVERY if correction == "local" else 2.0)
-    for flag, value in (("--replan-every", every), ("--replan-time", args.replan_time)):
+    ex = execution_from_args(args)
+    for flag, value in (("--replan-every", ex["replan_every"]), ("--replan-time", ex["replan_time"])):
         if not (math.isfinite(value) and value > 0):
             raise InputError(flag, "", f"must be a positive number, got {value}")
-    return Loop(every, args.replan_time, args.open_loop, correction == "local"), correction
+    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local")
+    return loop, ex["correction"]
 
 
 def check_noise(args: argparse.Namespace) -> None:

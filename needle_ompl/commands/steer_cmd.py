@@ -2,7 +2,7 @@
 
     steer PLAN.json (--tracker HOST:PORT | --listen PORT) [--robot HOST:PORT] [--tip-device NAME]
           [--registration FILE] [--tracking-timeout S] [--target-tolerance MM]
-          [noise and loop options of simulate] [--seed K --run R] [--out RUN_DIR]
+          [the noise and controller options of simulate] [--seed K --run R] [--out RUN_DIR]
     steer --replay RUN_DIR
 
 Tip readings come from ``--tracker`` (a PLUS Server, 3D Slicer, ``needle-ompl virtual-needle``)
@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 from ..errors import InputError
-from .live_options import add_link_arguments, add_loop_arguments, add_seed_arguments
-from .noise_options import add_uncertainty_arguments
+from .live_options import add_link_arguments, add_seed_arguments
+from .noise_options import add_execution_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,8 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--target-tolerance", type=float, default=2.0, metavar="MM",
                         help="done (exit 0) when the insertion ends with the estimate this close to the "
                         "target (default 2)")
-    add_uncertainty_arguments(parser, 0.0, 0.0, 0.0, 0.0)
-    add_loop_arguments(parser)
+    add_execution_arguments(parser)
     add_seed_arguments(parser)
     parser.add_argument("--out", metavar="RUN_DIR", help="record every message, estimate and command here "
                         "(the simulation results format: view --simulation RUN_DIR)")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from .live_options import add_link_arguments, add_seed_arguments
-from .noise_options import add_uncertainty_arguments
+from .noise_options import add_noise_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "starts at (its scene file must exist)")
     add_link_arguments(parser, "controller")
     parser.add_argument("--connect", metavar="HOST:PORT", help="connect to a steer --listen here")
-    add_uncertainty_arguments(parser, 0.0, 0.0, 0.0, 0.0)
+    add_noise_arguments(parser)
     add_seed_arguments(parser)
     parser.add_argument("--rate", type=float, default=40.0, metavar="HZ", help="tracker rate (default 40)")
     parser.add_argument("--speed", type=float, default=5.0, metavar="MM_S",

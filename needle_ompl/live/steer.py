@@ -62,7 +62,7 @@ def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
     if not (args.tracking_timeout > 0 and args.target_tolerance > 0):
         raise InputError("--tracking-timeout", "", "the timeout and the tolerance must be positive")
     loop, correction = loop_of(args)
-    _, scene_file, problem, path = plan_and_problem(args.plan, args.cost)
+    _, scene_file, problem, path = plan_and_problem(args.plan, "force")
     registration = read_registration(args.registration)
     u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
     out = Path(args.out) if args.out else None
@@ -70,7 +70,7 @@ def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
         raise InputError(str(out), "", "the record folder exists and is not empty")
     seed = seed_of(args.seed, 0, args.run_index)
     controller = Controller(problem, path, u, loop, run_streams(seed).replanner)
-    sim = Simulation(scene_file, 1, 0.0, 1, args.cost, args.seed, args.kappa_sd, args.kappa_noise,
+    sim = Simulation(scene_file, 1, 0.0, 1, "force", args.seed, args.kappa_sd, args.kappa_noise,
                      args.phi_sd, args.sensor_sd, loop.replan_every, loop.replan_time, loop.open_loop, None,
                      str(Path(args.plan).resolve()), correction)
     record = Record(out)

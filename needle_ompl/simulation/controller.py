@@ -31,6 +31,7 @@ import numpy as np
 from .. import force
 from ..path import NeedlePath
 from ..problem import NeedleProblem
+from . import defaults
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, same_angle
 from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
 from .needle import Uncertainty
@@ -46,7 +47,7 @@ EXTEND = 10.0
 """mm the last arc may continue past the plan's end while the tip still approaches the target."""
 MIN_REMAINING = STEP
 """mm: with less of the plan left, no replan starts."""
-LOCAL_REPLAN_EVERY = 10.0
+LOCAL_REPLAN_EVERY = defaults.REPLAN_EVERY["local"]
 """mm between replans of a locally correcting loop: each correction spends force, so fewer
 trade accuracy for force (the README's risk-accuracy frontier, ``scripts/bench_risk.py``)."""
 LOCAL_GROW_LIMIT = 100
