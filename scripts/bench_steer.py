@@ -319,7 +319,10 @@ def section_faults(plans: list[Path], runs: int, tmp: Path) -> dict:
 
 
 def rss_kib(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+    status = Path(f"/proc/{pid}/status")
+    if not status.exists():
+        return 0
+    for line in status.read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1])
     return 0
@@ -364,8 +367,9 @@ def section_long(plan: Path, minutes: float, tmp: Path) -> dict:
     samples, t0 = [], time.monotonic()
     while steer.poll() is None and time.monotonic() - t0 < minutes * 60 + 120:
         time.sleep(5.0)
-        if steer.poll() is None:
-            samples.append((time.monotonic() - t0, rss_kib(steer.pid)))
+        rss = rss_kib(steer.pid) if steer.poll() is None else 0
+        if rss:
+            samples.append((time.monotonic() - t0, rss))
     if steer.poll() is None:
         steer.send_signal(signal.SIGINT)
     steer.wait(60)

@@ -15,8 +15,9 @@ Faults, never an unsafe command:
 - a connection lost: the link dials again with backoff (or waits for the peer); commands sent
   meanwhile are refused, never queued; when the robot reports back short of the step, the step
   is sent again with a new seq;
-- a command past the plan's length plus the controller's extension, or whose predicted shaft
-  (from the estimate) crosses an obstacle: ``aborted`` with the reason, a final ``hold``;
+- a step the controller finds unsafe (past the plan's length plus its extension, or its
+  predicted shaft crossing an obstacle: the controller stops, as it does in ``simulate``):
+  ``aborted`` with the reason, a final ``hold``;
 - Ctrl-C: a final ``hold``, ``aborted`` ("interrupted"); the record is kept (:mod:`.record`).
 """
 
@@ -30,7 +31,6 @@ import numpy as np
 
 from ..simulation.controller import Command, Controller
 from ..simulation.sensing import as_received
-from ..world.collision import CHECK_SPACING
 from . import devices
 from .codec import Received
 from .connection import Link
@@ -102,10 +102,8 @@ class Session:
             while True:
                 cmd = self.ctl.command()
                 if cmd is None:
-                    return self._end()
-                unsafe = self._unsafe(cmd)
-                if unsafe is not None:
-                    return self._finish("aborted", unsafe)
+                    stopped = self.ctl.stopped
+                    return self._end() if stopped is None else self._finish("aborted", stopped)
                 self._send_step(cmd, reading_at)
                 self._observed()
                 self._wait_reached(cmd)
@@ -147,18 +145,6 @@ class Session:
         return Outcome(state, reason, self.holds, dict(self.rejected))
 
     # -- safety --------------------------------------------------------------------------------
-    def _unsafe(self, cmd: Command) -> str | None:
-        if cmd.depth > self.ctl.limit + 1e-9:
-            return (f"command to depth {cmd.depth:.2f} mm is past the plan's length plus its extension "
-                    f"({self.ctl.limit:.2f} mm)")
-        ell = cmd.depth - self.ctl.depth
-        needle = self.ctl.scene.needle
-        kappa = cmd.kappa * self.ctl.factor
-        if not self.problem.world.arc_free(self.ctl.pb, self.ctl.Rb, kappa, cmd.phi, ell,
-                                           needle.diameter / 2.0, CHECK_SPACING):
-            return f"the predicted shaft of the step to {cmd.depth:.2f} mm crosses an obstacle"
-        return None
-
     # -- commands ------------------------------------------------------------------------------
     def _send(self, link: Link, *messages) -> bool:
         ok = link.send(*messages)

@@ -29,7 +29,8 @@ def estimated_execution(ctl: Controller) -> Execution:
     steps = np.array(ctl.commanded).reshape(-1, 3)
     path = NeedlePath(*merged_segments(steps[:, 0] * ctl.factor, steps[:, 1], steps[:, 2]),
                       ctl.plan.start_position, ctl.plan.start_rotation)
-    return Execution(path, ctl.factor, ctl.scene.needle.kappa_max * ctl.factor, ctl.replans, ctl.factor)
+    return Execution(path, ctl.factor, ctl.scene.needle.kappa_max * ctl.factor, ctl.replans, ctl.factor,
+                     ctl.stopped)
 
 
 def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[Link]]:

@@ -31,6 +31,7 @@ import numpy as np
 from .. import force
 from ..path import NeedlePath
 from ..problem import NeedleProblem
+from ..world.collision import CHECK_SPACING
 from . import defaults
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, same_angle
 from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
@@ -147,6 +148,8 @@ class Controller:
         self.pending: tuple[Command, float, tuple[float, float, float]] | None = None
         """The step commanded and not yet observed: the command, its length, its tissue."""
         self.done = False
+        self.stopped: str | None = None
+        """Why the controller stopped before the insertion was over (an unsafe step), or None."""
 
     @property
     def limit(self) -> float:
@@ -154,7 +157,8 @@ class Controller:
         return min(self.scene.needle.max_length, self.plan.total_length + EXTEND)
 
     def command(self) -> Command | None:
-        """The next step, or None when the insertion is over; asked again before the step is
+        """The next step, or None when the insertion is over (``stopped`` says why when it
+        ended on a step that is not safe, :meth:`_unsafe`); asked again before the step is
         observed, the same step."""
         if self.pending is not None:
             return self.pending[0]
@@ -176,8 +180,24 @@ class Controller:
             mid, _ = arc_apply(self.pb, self.Rb, k_cmd * self.factor, self.phi_cmd, ell / 2.0)
             tissue = tuple(float(x) for x in self.problem.tissue.values(mid[None, :])[0])
         cmd = Command(len(self.commanded) + 1, self.depth + ell, k_cmd, self.phi_cmd)
+        self.stopped = self._unsafe(cmd)
+        if self.stopped is not None:
+            self.done = True
+            return None
         self.pending = (cmd, ell, tissue)
         return cmd
+
+    def _unsafe(self, cmd: Command) -> str | None:
+        """Why ``cmd`` must not be commanded: past the plan's length plus the extension, or its
+        predicted shaft (from the estimate) crossing an obstacle; None: safe."""
+        if cmd.depth > self.limit + 1e-9:
+            return (f"command to depth {cmd.depth:.2f} mm is past the plan's length plus its extension "
+                    f"({self.limit:.2f} mm)")
+        radius = self.scene.needle.diameter / 2.0
+        if not self.problem.world.arc_free(self.pb, self.Rb, cmd.kappa * self.factor, cmd.phi,
+                                           cmd.depth - self.depth, radius, CHECK_SPACING):
+            return f"the predicted shaft of the step to {cmd.depth:.2f} mm crosses an obstacle"
+        return None
 
     def move_target(self, position: np.ndarray) -> None:
         """The target moved (RAS mm): the next replans correct locally toward it (the tree is

@@ -29,6 +29,8 @@ class Execution:
     replans: list[Replan] = field(default_factory=list)
     factor_estimate: float = 1.0
     """The controller's final estimate of ``factor`` (1 in open loop)."""
+    stopped: str | None = None
+    """Why the controller stopped early (a step it found unsafe), or None."""
 
 
 def simulate(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loop, seed: int) -> Execution:
@@ -40,4 +42,5 @@ def simulate(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loo
     while (cmd := controller.command()) is not None:
         needle.execute(cmd)
         controller.observe(as_received(*needle.read()))
-    return Execution(needle.path(), needle.factor, needle.kappa_max, controller.replans, controller.factor)
+    return Execution(needle.path(), needle.factor, needle.kappa_max, controller.replans, controller.factor,
+                     controller.stopped)

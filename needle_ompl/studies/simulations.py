@@ -241,7 +241,7 @@ def execution_record(sim: Simulation, problem, index: int, run: int, seed: int, 
         "points": np.round(executed.sample(0.5).points, 4).tolist(),
         **measured,
         "replans": len(replans), "replan_times": [r.time for r in replans],
-        "replan_outcomes": outcomes, "wall_time": wall_time,
+        "replan_outcomes": outcomes, "wall_time": wall_time, "stopped": ex.stopped,
     })
     return rec
 
