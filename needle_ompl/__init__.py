@@ -4,7 +4,7 @@ The top of the package holds the force model (:mod:`.force`, :mod:`.params`), th
 geometry and paths (:mod:`.geometry`, :mod:`.path`), the world (:mod:`.scene`,
 :mod:`.obstacles`, :mod:`.collision`, :mod:`.insertion`, :mod:`.tissue_field`), the OMPL
 problem (:mod:`.space`, :mod:`.problem`, :mod:`.planning`, :mod:`.plugins`) and what a plan
-passes close to (:mod:`.closest`). Sub-systems have
+passes close to (:mod:`.closest`); :mod:`.jit` starts numba for every compiled kernel. Sub-systems have
 folders of their own: ``anatomy``, ``fitting``, ``studies``, ``simulation``, ``export``,
 ``viz`` and ``commands`` (the CLI); the plugins ``planners``, ``costs`` and ``scenes``.
 

@@ -29,9 +29,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from .jit import numba
 from .params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION, ForceParams
 
 UNSTARTED = -1.0

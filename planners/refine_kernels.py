@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from needle_ompl.force import proximal_force_scalar
+from needle_ompl.jit import numba
 
 from .rgrrt_tree import arc_back_into, turn_into
 

@@ -15,31 +15,22 @@ scipy.linalg: some 0.3 s), of which it needs nothing.
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
-import sys
 from collections.abc import Callable
-from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+
+from ..jit import extension_alone
 
 MODULE = "scipy.optimize._slsqplib"  # scipy >= 1.16 (pyproject.toml)
 
 
 def _routine_module() -> ModuleType:
     """scipy's compiled SLSQP module (the one already imported, or loaded from its file)."""
-    if MODULE in sys.modules:
-        return sys.modules[MODULE]
-    scipy_dir = Path(importlib.util.find_spec("scipy").origin).parent
-    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        file = scipy_dir / "optimize" / f"_slsqplib{suffix}"
-        if file.exists():
-            spec = importlib.util.spec_from_file_location(MODULE, file)
-            module = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(module)
-            return module
-    raise ImportError(f"{MODULE} not found under {scipy_dir}: needle-ompl needs scipy >= 1.16")
+    try:
+        return extension_alone(MODULE)
+    except ImportError as exc:
+        raise ImportError(f"{exc}: needle-ompl needs scipy >= 1.16") from None
 
 
 slsqp = _routine_module().slsqp

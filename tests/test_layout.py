@@ -141,12 +141,12 @@ def test_the_top_of_the_package_holds_the_model_and_the_ompl_problem():
     made here, not a file that lands there."""
     top = {f.stem for f in (ROOT / PACKAGE).glob("*.py")} - {"__init__"}
     assert top == {"force", "params", "path", "geometry", "space", "errors", "validate",
-                   "scene", "tissue_field", "plugins", "problem", "objective", "cli"}
+                   "scene", "tissue_field", "plugins", "problem", "objective", "cli", "jit"}
 
 
 LAYERS: dict[str, int] = {
-    # the model: needle, force, arcs, the control space
-    **dict.fromkeys(("", "errors", "validate", "params", "force", "geometry", "path", "space"), 0),
+    # the model: needle, force, arcs, the control space; numba's start for every kernel
+    **dict.fromkeys(("", "errors", "validate", "params", "force", "geometry", "path", "space", "jit"), 0),
     # the world, the scene in it and the OMPL problem on both
     **dict.fromkeys(("anatomy", "world", "regions", "scenes", "scene", "tissue_field", "plugins",
                      "objective", "problem"), 1),

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from ..jit import numba
 
 
 def balls_clear(data: np.ndarray, affine: np.ndarray, values: np.ndarray, points: np.ndarray,

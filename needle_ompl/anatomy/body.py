@@ -24,10 +24,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from ..errors import InputError
+from ..jit import numba
 from .distance_field import DistanceFieldWorld
 from .grid import box_affine, index_box
 

@@ -32,9 +32,9 @@ from __future__ import annotations
 import math
 import os
 
-import numba
 import numpy as np
 
+from ..jit import numba
 from ..world.collision import CHECK_SPACING, SAFETY_MARGIN, CollisionWorld, arc_point
 
 

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 
 from ..errors import InputError
+from ..jit import numba
 from .grid import grid_bounds, voxel_lookup
 
 _NRRD_TO_RAS = {

@@ -13,10 +13,10 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
-import numba
 import numpy as np
 
 from ..geometry import arc_points
+from ..jit import numba
 from .obstacles import Obstacle, Sphere
 
 SAFETY_MARGIN = 0.02
