@@ -3,19 +3,27 @@
 Groups: ``needle_ompl.planners`` (factory ``(si, problem) -> ob.Planner``),
 ``needle_ompl.costs`` (``ob.OptimizationObjective`` subclass taking ``si``) and
 ``needle_ompl.scenes`` (scene generators). A third-party distribution adds a plugin by declaring
-an entry point in one of these groups.
+an entry point in one of these groups. The installed distributions' entry points are read once
+per process (one pass over every distribution's metadata, some 20 ms with the test and docs
+tools installed), not once per lookup.
 """
 
 from __future__ import annotations
 
-from importlib.metadata import entry_points
+import functools
+from importlib.metadata import EntryPoints, entry_points
 from typing import Any
 
 from .errors import InputError
 
 
+@functools.cache
+def _installed() -> EntryPoints:
+    return entry_points()
+
+
 def _group(name: str) -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=name)}
+    return {ep.name: ep for ep in _installed().select(group=name)}
 
 
 def names(kind: str) -> list[str]:
