@@ -8,17 +8,28 @@ specialisations), spread over processes: :data:`JOBS` are independent groups of 
 the largest first, run ``--jobs`` at a time in fresh interpreters. Each kernel is cached
 beside its source (numba ``cache=True``), so every later process loads it in milliseconds;
 ``scripts/setup.sh`` runs this after installing the package.
+
+The same goes for Python's own compiled code: with ``PYTHONDONTWRITEBYTECODE`` set (as many
+container images and CI runners do) and an installer that writes none, every process would
+compile each module it imports from source, over a second of CPU before a plan starts its setup. So each
+job also writes the bytecode (``__pycache__/*.pyc``) of every module it imported that has none
+or a stale one (the installed packages' and this package's, not the base interpreter's), and
+the command then writes this package's own, every command module included.
 """
 
 from __future__ import annotations
 
 import argparse
+import compileall
+import importlib
 import os
+import py_compile
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from importlib.resources import files
 from multiprocessing import get_context
+from pathlib import Path
 
 from ..errors import InputError
 
@@ -87,10 +98,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _timed(name: str) -> tuple[str, float, float]:
-    """(name, wall s, CPU s) of one job."""
+    """(name, wall s, CPU s) of one job, the bytecode of what it imported written."""
     t0, c0 = time.perf_counter(), time.process_time()
     JOBS[name]()
+    _write_bytecode()
     return name, time.perf_counter() - t0, time.process_time() - c0
+
+
+def _write_bytecode() -> int:
+    """Write the bytecode of every imported module outside the base interpreter whose cached
+    bytecode is missing or older than its source; how many were written."""
+    base = Path(sys.base_prefix).resolve()
+    written = 0
+    for module in list(sys.modules.values()):
+        spec = getattr(module, "__spec__", None)
+        source, cached = getattr(spec, "origin", None), getattr(spec, "cached", None)
+        if not (source and cached and source.endswith(".py")) or Path(source).resolve().is_relative_to(base):
+            continue
+        try:
+            if os.stat(cached).st_mtime >= os.stat(source).st_mtime:
+                continue
+        except FileNotFoundError:
+            pass
+        try:
+            py_compile.compile(source, cached, doraise=True)
+            written += 1
+        except (OSError, py_compile.PyCompileError):  # a read-only install keeps compiling in memory
+            pass
+    return written
+
+
+def _package_bytecode() -> None:
+    """This package's bytecode, every module (the commands' too, which no job imports)."""
+    import needle_ompl
+
+    for folder in needle_ompl.__path__:
+        compileall.compile_dir(folder, quiet=2)
+    for sub in ("planners", "costs", "scenes"):  # folders mapped beside the package (pyproject.toml)
+        for folder in importlib.import_module(f"needle_ompl.{sub}").__path__:
+            compileall.compile_dir(folder, quiet=2)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
         for done in as_completed([pool.submit(_timed, name) for name in names]):
             name, seconds, cpu = done.result()
             print(f"  {name}: {seconds:.1f} s ({cpu:.1f} s CPU)", file=sys.stderr)
+    _package_bytecode()
     print(f"warm: {len(names)} kernel groups compiled and cached in {time.perf_counter() - t0:.1f} s "
           f"({min(jobs, len(names))} processes)")
     return 0
