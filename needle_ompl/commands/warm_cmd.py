@@ -26,10 +26,12 @@ import os
 import py_compile
 import sys
 import time
+from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from importlib.resources import files
 from multiprocessing import get_context
 from pathlib import Path
+from types import ModuleType
 
 from ..errors import InputError
 
@@ -105,12 +107,13 @@ def _timed(name: str) -> tuple[str, float, float]:
     return name, time.perf_counter() - t0, time.process_time() - c0
 
 
-def _write_bytecode() -> int:
-    """Write the bytecode of every imported module outside the base interpreter whose cached
-    bytecode is missing or older than its source; how many were written."""
+def _write_bytecode(modules: Iterable[ModuleType] | None = None) -> int:
+    """Write the bytecode of every module of ``modules`` (default: every one imported) outside
+    the base interpreter whose cached bytecode is missing or older than its source; how many
+    were written."""
     base = Path(sys.base_prefix).resolve()
     written = 0
-    for module in list(sys.modules.values()):
+    for module in list(sys.modules.values()) if modules is None else modules:
         spec = getattr(module, "__spec__", None)
         source, cached = getattr(spec, "origin", None), getattr(spec, "cached", None)
         if not (source and cached and source.endswith(".py")) or Path(source).resolve().is_relative_to(base):
