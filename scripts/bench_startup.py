@@ -1,6 +1,6 @@
 """What a command costs before and after its work: compiling, importing, a whole short plan.
 
-    .venv/bin/python scripts/bench_startup.py [--baseline REV] [--repeats 5] [--ct]
+    .venv/bin/python scripts/bench_startup.py [--baseline REV] [--repeats 5] [--ct] [--start-only]
 
 Per code revision (this checkout, and with ``--baseline REV`` that revision installed into
 ``out/baseline-REV`` as ``scripts/bench_planner.py`` does), each figure in fresh processes:
@@ -12,13 +12,17 @@ Per code revision (this checkout, and with ``--baseline REV`` that revision inst
   later ones' median, and "compile" their difference. For ``plan`` also its reported setup.
 - **warm**: ``needle-ompl warm`` on an empty cache (every kernel, on every core), this code only.
 - **imports**: the interpreter start plus importing what ``plan`` imports before it reads the
-  scene (the CLI, the plan command, the planning driver), median wall time.
-- **plan --time 1**: the whole process on the default scene (default threads), median wall.
+  scene (the CLI, the plan command, the planning driver), median wall time and median CPU time
+  (user + system).
+- **plan --time 1**: the whole process on the default scene (default threads), median wall and
+  median CPU time (its own and its forked trees').
 - with ``--ct``: on the CT-sized segmentation of ``scripts/bench_anatomy.py`` (its inputs made
   once), ``plan --time 2`` with the field cached, the process's wall time less its search.
+- with ``--start-only``: only the imports, plan --time 1 (and --ct) rows.
 
-Revisions run interleaved, one process at a time. Results: ``out/bench-startup/results.json``
-and a table on stdout.
+Revisions run one process at a time; the imports and plan rows alternate between the
+revisions run by run (the host's speed drifts). The load average is recorded beside them.
+Results: ``out/bench-startup/results.json`` and a table on stdout.
 """
 
 from __future__ import annotations
@@ -47,12 +51,22 @@ IMPORTS = ("import needle_ompl.cli, needle_ompl.commands.plan_cmd, importlib.uti
 
 
 def timed(args: list[str], env: dict[str, str], cwd: str) -> tuple[float, subprocess.CompletedProcess]:
+    return timed_cpu(args, env, cwd)[::2]
+
+
+def timed_cpu(args: list[str], env: dict[str, str],
+              cwd: str) -> tuple[float, float, subprocess.CompletedProcess]:
+    """Wall time, CPU time (user + system of the process and every child it waited for) and
+    the finished process."""
+    before = os.times()
     t0 = time.perf_counter()
     proc = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    after = os.times()
+    cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(args[2:5])} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
-    return wall, proc
+    return wall, cpu, proc
 
 
 def cli(*words: str) -> list[str]:
@@ -95,21 +109,40 @@ def warm_command(env: dict[str, str]) -> float:
         return timed(cli("warm"), {**env, "NUMBA_CACHE_DIR": cache}, tmp)[0]
 
 
-def imports(env: dict[str, str], repeats: int) -> float:
+def imports(envs: dict[str, dict[str, str]], repeats: int) -> dict[str, dict]:
+    """Median wall and CPU time of the interpreter plus plan's imports, per revision, the
+    revisions alternating run by run."""
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in envs}
     with tempfile.TemporaryDirectory() as tmp:
-        return statistics.median(timed([sys.executable, "-c", IMPORTS], env, tmp)[0] for _ in range(repeats))
+        for _ in range(repeats):
+            for name, env in envs.items():
+                runs[name].append(timed_cpu([sys.executable, "-c", IMPORTS], env, tmp)[:2])
+    return {name: _medians(r) for name, r in runs.items()}
 
 
-def plan_process(env: dict[str, str], scene: Path, seconds: float, repeats: int) -> dict:
-    """Median whole-process wall time of ``plan --time seconds``, and of it outside the search."""
-    walls, outside = [], []
+def plan_process(envs: dict[str, dict[str, str]], scene: Path, seconds: float,
+                 repeats: int) -> dict[str, dict]:
+    """Per revision (alternating run by run): median whole-process wall and CPU time of
+    ``plan --time seconds``, and the wall time outside the search. One run of each first, not
+    counted (a revision whose kernels are not cached yet compiles them there)."""
+    runs: dict[str, list[tuple[float, float]]] = {name: [] for name in envs}
+    outside: dict[str, list[float]] = {name: [] for name in envs}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "p.json"
+        for env in envs.values():
+            timed(cli("plan", str(scene), "--time", str(seconds), "--out", str(out)), env, tmp)
         for _ in range(repeats):
-            wall, _ = timed(cli("plan", str(scene), "--time", str(seconds), "--out", str(out)), env, tmp)
-            walls.append(wall)
-            outside.append(wall - json.loads(out.read_text())["stats"]["wall_time"])
-    return {"wall": statistics.median(walls), "outside": statistics.median(outside)}
+            for name, env in envs.items():
+                wall, cpu, _ = timed_cpu(cli("plan", str(scene), "--time", str(seconds), "--out", str(out)),
+                                         env, tmp)
+                runs[name].append((wall, cpu))
+                outside[name].append(wall - json.loads(out.read_text())["stats"]["wall_time"])
+    return {name: {**_medians(r), "outside": statistics.median(outside[name])} for name, r in runs.items()}
+
+
+def _medians(runs: list[tuple[float, float]]) -> dict:
+    return {"wall": statistics.median(w for w, _ in runs), "cpu": statistics.median(c for _, c in runs),
+            "load": os.getloadavg()[0]}
 
 
 def ct_scene(env: dict[str, str]) -> Path:
@@ -155,8 +188,10 @@ def table(results: dict) -> None:
     row("`plan` setup cold / warm (s)", lambda r: (
         f"{r['compile']['plan']['setup_cold']:.2f} / {r['compile']['plan']['setup_warm']:.2f}"))
     row("`warm` on an empty cache (s)", lambda r: f"{r['warm']:.1f}")
-    row("interpreter + plan's imports, median (s)", lambda r: f"{r['imports']:.2f}")
-    row("`plan --time 1` process, median (s)", lambda r: f"{r['plan_1s']['wall']:.2f}")
+    row("interpreter + plan's imports, median wall / CPU (s)",
+        lambda r: f"{r['imports']['wall']:.2f} / {r['imports']['cpu']:.2f}")
+    row("`plan --time 1` process, median wall / CPU (s)",
+        lambda r: f"{r['plan_1s']['wall']:.2f} / {r['plan_1s']['cpu']:.2f}")
     row("CT: cached `plan --time 2`, outside the search, median (s)", lambda r: f"{r['ct']['outside']:.2f}")
 
 
@@ -165,6 +200,8 @@ def main() -> None:
     ap.add_argument("--baseline", metavar="REV", help="git revision to measure beside this code")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--ct", action="store_true", help="also the CT-sized segmentation (makes it once)")
+    ap.add_argument("--start-only", action="store_true",
+                    help="only the imports and plan --time 1 rows (and --ct's): no compiling, no warm")
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     base_env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR")}
@@ -172,22 +209,26 @@ def main() -> None:
     if args.baseline:
         codes[f"baseline {args.baseline}"] = {**base_env, "PYTHONPATH": str(baseline_site(args.baseline))}
     plan = OUT / "plan.json"
-    timed(cli("plan", str(SCENE), "--iterations", "3000", "--threads", "1", "--out", str(plan)), base_env,
-          str(OUT))
+    if not args.start_only:
+        timed(cli("plan", str(SCENE), "--iterations", "3000", "--threads", "1", "--out", str(plan)), base_env,
+              str(OUT))
     results: dict[str, dict] = {name: {} for name in codes}
     ct = ct_scene(base_env) if args.ct else None
-    for name, env in codes.items():
-        results[name]["compile"] = compile_times(env, plan, args.repeats)
-    results["this"]["warm"] = warm_command(base_env)
-    for name, env in codes.items():  # interleaved: the host's speed drifts
-        results[name]["imports"] = imports(env, args.repeats)
-    for name, env in codes.items():
-        results[name]["plan_1s"] = plan_process(env, SCENE, 1.0, args.repeats)
-    if ct is not None:
+    if not args.start_only:
         for name, env in codes.items():
-            results[name]["ct"] = plan_process(env, ct, 2.0, args.repeats)
+            results[name]["compile"] = compile_times(env, plan, args.repeats)
+        results["this"]["warm"] = warm_command(base_env)
+    for key, figure in (("imports", imports(codes, args.repeats)),
+                        ("plan_1s", plan_process(codes, SCENE, 1.0, args.repeats))):
+        for name in codes:
+            results[name][key] = figure[name]
+    if ct is not None:
+        for name, figure in plan_process(codes, ct, 2.0, args.repeats).items():
+            results[name]["ct"] = figure
     (OUT / "results.json").write_text(json.dumps(results, indent=1))
     table(results)
+    print(f"load average over the imports / plan rows: {results['this']['imports']['load']:.1f} / "
+          f"{results['this']['plan_1s']['load']:.1f}")
 
 
 if __name__ == "__main__":
