@@ -24,10 +24,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from ..force import edge_step, proximal_force_scalar
+from ..jit import numba
 
 
 @numba.njit(cache=True)

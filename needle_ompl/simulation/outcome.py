@@ -18,11 +18,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numba
 import numpy as np
 
 from .. import force
 from ..geometry import arc_points
+from ..jit import numba
 from ..path import NeedlePath
 from ..planners.rgrrt_tree import backward_arc
 from ..problem import NeedleProblem

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from ..jit import numba
 from ..planners.rgrrt_tree import backward_arc
 
 BASELINE = 10.0
