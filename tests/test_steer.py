@@ -421,3 +421,41 @@ def test_the_reading_gate_rejects_what_a_needle_cannot_do():
     assert gate.problem(ok, far, 11.0, 0.5).startswith(f"a jump of {allowed + 0.01:.2f} mm")
     near = ok[:3, 3] + [0.0, 0.0, allowed - 0.01]
     assert gate.problem(ok, near, 11.0, 0.5) is None
+
+
+def test_malformed_and_unknown_messages_are_skipped_and_counted(plan_file, tmp_path):
+    """A TRANSFORM with a flipped CRC bit, one of a device steer does not read, a message of an
+    unknown type and a STRING whose body size lies: skipped and counted in the record's link
+    statistics, never a crash; the link stays up for the next message."""
+    import socket
+
+    from needle_ompl.live.codec import encode
+    from needle_ompl.live.header import HEADER_SIZE
+    from needle_ompl.live.messages import String, Transform
+
+    steer = subprocess.Popen(
+        [*CLI, "steer", str(plan_file), "--listen", "0", "--out", str(tmp_path / "st")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    port = int(re.search(r":(\d+)", steer.stdout.readline()).group(1))
+    bad_crc = bytearray(encode(Transform("NeedleTipToReference", np.eye(4), 1.0)))
+    bad_crc[HEADER_SIZE - 1] ^= 0x01  # the last byte of the CRC field
+    unknown_device = encode(Transform("SomethingElse", np.eye(4), 1.0))
+    unknown_type = bytearray(encode(String("NeedleState", "{}")))
+    unknown_type[2:14] = b"NOSUCHTYPE\0\0"
+    lying = bytearray(encode(String("NeedleState", "abcdef")))
+    lying[HEADER_SIZE + 2 : HEADER_SIZE + 4] = (200).to_bytes(2, "big")  # says 200 bytes of text, holds 6
+    with socket.create_connection(("127.0.0.1", port)) as s:
+        for raw in (bad_crc, unknown_device, unknown_type, lying):
+            s.sendall(bytes(raw))
+        time.sleep(1.0)
+        steer.send_signal(signal.SIGINT)
+        _, err = steer.communicate(timeout=60)
+    assert steer.returncode == 130, err
+    assert "Traceback" not in err
+    link = [e for e in messages(tmp_path / "st") if e.get("event") == "link"][0]
+    skipped = link["skipped"]
+    assert skipped.get("unknown_device") == 1 and skipped.get("unknown_type") == 1, skipped
+    assert skipped.get("crc", 0) >= 1 and sum(skipped.values()) == 4, skipped

@@ -16,6 +16,7 @@ from ..simulation.needle import Uncertainty
 from ..simulation.plant import run_streams
 from ..simulation.run import Execution
 from ..studies.simulations import Simulation, execution_record, seed_of
+from . import devices
 from .connection import Link, connect, listen
 from .inbox import Inbox
 from .record import Record
@@ -34,17 +35,21 @@ def estimated_execution(ctl: Controller) -> Execution:
 
 
 def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[Link]]:
+    """The tracker's and the robot's links, one inbox; messages of other devices are skipped
+    and counted (``unknown_device`` in the record's link statistics)."""
     from ..commands.live_options import address
 
     if (args.tracker is None) == (args.listen is None):
         raise InputError("--tracker", "", "give --tracker HOST:PORT or --listen PORT (one of them)")
     inbox = Inbox(latest=(tip_device,))
+    known = {"inbox": inbox, "devices": {tip_device, devices.ROBOT_STATE} | (
+        {args.target_device} if args.target_device else set())}
     if args.tracker is not None:
         host, port = address(args.tracker, "--tracker")
-        tracker = connect(host, port, inbox=inbox)
+        tracker = connect(host, port, **known)
     else:
         try:
-            tracker = listen(args.listen, args.listen_host, inbox=inbox)
+            tracker = listen(args.listen, args.listen_host, **known)
         except OSError as e:
             where = f"{args.listen_host}:{args.listen}"
             raise InputError("--listen", "", f"cannot listen on {where} ({e})") from e
@@ -52,7 +57,7 @@ def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[
     robot = tracker
     if args.robot is not None:
         host, port = address(args.robot, "--robot")
-        robot = connect(host, port, inbox=inbox)
+        robot = connect(host, port, **known)
     return tracker, robot, [tracker] if robot is tracker else [tracker, robot]
 
 
