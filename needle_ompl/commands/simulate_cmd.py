@@ -4,7 +4,7 @@ force-aware replanning from the sensed tip (or open loop), many runs, resumable.
     simulate SCENE.yaml|lung|spheres --runs N (--time T | --plan PLAN.json) [--envs E]
              [--kappa-sd S] [--kappa-noise S2] [--phi-sd A] [--sensor-sd E] [--replan-every D]
              [--replan-time R] [--cost force|length|risk] [--open-loop] [--correction tree|local]
-             [--seed K]
+             [--estimator window|filter] [--seed K]
              [--workers W | --scheduler ADDR] --out DIR [--resume]
 
 ``lung`` is the shipped lung phantom, ``spheres`` the paper's random sphere scenes (``--envs``
@@ -42,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="closed loop: replan through the tree every time (default), or first "
                         "correct the rest of the plan locally, its curvature where the shaft is least "
                         "loaded (default with --cost risk)")
+    parser.add_argument("--estimator", choices=("window", "filter"), default=None,
+                        help="closed loop's estimate: a fit of the last readings per replan (window), or a "
+                        "Kalman filter over every reading whose corrections are only the part of the "
+                        "predicted miss it is sure of (filter; default with local correction)")
     parser.add_argument("--plan", metavar="PLAN.json", help="execute this plan instead of planning "
                         "(a scene file only)")
     parser.add_argument("--seed", type=int, default=0, help="seed of plans and runs (default 0)")
@@ -71,7 +75,8 @@ def simulation_from_args(args: argparse.Namespace):
     return Simulation(scene, args.runs, args.time if args.time is not None else 1.0, args.envs, args.cost,
                       args.seed, args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd, every,
                       args.replan_time, args.open_loop, protocol,
-                      None if args.plan is None else str(Path(args.plan).resolve()), correction)
+                      None if args.plan is None else str(Path(args.plan).resolve()), correction,
+                      args.estimator)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -32,7 +32,8 @@ from .. import force
 from ..path import NeedlePath
 from ..problem import NeedleProblem
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, same_angle
-from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
+from .correction import PIECE, TOLERANCE, as_arcs, chain_end, correct, pieces
+from .estimator import TipFilter
 from .needle import Uncertainty
 from .replanner import CONE, TARGET_CONE, Prefix, Replanner
 from .sensing import WINDOW, angle_between, fit_factor, fit_tip, model_sd, trace
@@ -64,6 +65,10 @@ CORRECTION_CLEARANCE = 0.5
 to a plan that kept all of it; the tree replanner keeps all)."""
 STOP_AHEAD = 1e-3
 """mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
+SURE = 2.0
+"""With the filter (``Loop.estimator``): a replan corrects only the part of the predicted miss
+beyond SURE standard deviations of its uncertainty (Mahalanobis), none when it is within."""
+ESTIMATORS = ("window", "filter")
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,17 @@ class Loop:
     open_loop: bool = False
     local: bool = False
     """Correct the rest of the plan locally (:mod:`.correction`) before searching the tree."""
+    estimator: str | None = None
+    """How the tip and factor are estimated: "window" (a Gauss-Newton step on the factor and a
+    fit of the last WINDOW mm per replan, :mod:`.sensing`; the plan stands when the estimate is
+    on it) or "filter" (:class:`.estimator.TipFilter` over every reading; a replan corrects only
+    the part of the predicted miss the estimate is sure of, ``SURE``); None: the filter with
+    ``local``, the window without."""
+
+    @property
+    def estimate(self) -> str:
+        """The estimator this loop uses (``estimator`` or its default)."""
+        return self.estimator or ("filter" if self.local else "window")
 
 
 @dataclass
@@ -116,7 +132,11 @@ class Controller:
                  rng: np.random.Generator) -> None:
         self.problem, self.plan, self.u, self.loop = problem, plan, u, loop
         self.scene = problem.scene
+        if loop.estimate not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {loop.estimator!r}")
         self.replanner = None if loop.open_loop else Replanner(problem, plan, rng)
+        self.filter = (TipFilter(plan.start_position, plan.start_rotation, u)
+                       if loop.estimate == "filter" and not loop.open_loop else None)
         self.pb, self.Rb = plan.start_position.copy(), plan.start_rotation.copy()
         self.arcs: list[Arc] = arcs_of_path(plan)
         self.left = self.arcs[0].length if self.arcs else 0.0
@@ -198,6 +218,9 @@ class Controller:
         self.prefix.add(cmd.kappa, ell, tissue)
         self.commanded.append((cmd.kappa, cmd.phi, ell))
         self.readings.append(reading)
+        if self.filter is not None:
+            self.filter.predict(cmd.kappa, cmd.phi, ell)
+            self.filter.update(*reading)
         self.depth = cmd.depth
         self.left -= ell
         if self.left <= 1e-9:
@@ -254,7 +277,14 @@ class Controller:
         return arc
 
     def _update_estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Estimate the curvature factor and the tip frame from the readings so far."""
+        """Estimate the curvature factor and the tip frame from the readings so far; whether
+        the estimate lies on the dead-reckoned frame (ON_PLAN)."""
+        if self.filter is not None:
+            pe, Re, self.factor = self.filter.p.copy(), self.filter.R.copy(), self.filter.factor
+            on_plan = (np.linalg.norm(pe - self.pb) <= ON_PLAN
+                       and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN)
+            self.pb, self.Rb = pe, Re
+            return on_plan
         steps = np.array(self.commanded)
         self.factor = fit_factor(self.factor, steps, np.array([r[0] for r in self.readings[1:]]),
                                  self.plan.start_position, self.plan.start_rotation, self.u.sensor_sd)
@@ -264,8 +294,20 @@ class Controller:
         self.pb, self.Rb = pe, Re
         return on_plan
 
-    def _local_correction(self, pe: np.ndarray, Re: np.ndarray,
-                          planned: tuple[np.ndarray, np.ndarray]) -> tuple[list[Arc], bool] | None:
+    def _sure_target(self) -> tuple[bool, np.ndarray]:
+        """Whether the filter is sure the rest of the plan misses the target (by more than SURE
+        standard deviations of the predicted miss), and the point to aim at: the target moved
+        across the predicted end tangent by the unsure part of the miss (SURE sigmas along it)."""
+        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, self.Rb, bevel_angle)
+        current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
+        m, S, (_, Re) = self.filter.miss(b, ell, current, self.target)
+        d = math.sqrt(float(m @ np.linalg.solve(S + 1e-12 * np.eye(2), m)))
+        if d <= SURE:
+            return False, self.target
+        return True, self.target + Re[:, :2] @ ((SURE / d) * m)
+
+    def _local_correction(self, pe: np.ndarray, Re: np.ndarray, planned: tuple[np.ndarray, np.ndarray],
+                          target: np.ndarray) -> tuple[list[Arc], bool] | None:
         """The rest of the plan corrected locally from the estimate, free of obstacles, and
         whether it meets the target (within TOLERANCE); a correction that does not is returned
         only if it at least halves the miss. Caps rise in turn (CAPS); at each, a correction
@@ -276,7 +318,7 @@ class Controller:
         arrival = None if self.problem.free_target_direction else self.problem.target_rotation
         partial = None
         for cap in CAPS:
-            found = self._correct(pe, Re, b, ell, self.target, arrival, TARGET_CONE, cap, 0.0)
+            found = self._correct(pe, Re, b, ell, target, arrival, TARGET_CONE, cap, 0.0)
             if found is not None and found[1] <= TOLERANCE:
                 arcs = self._free(pe, Re, found[0], ell)
                 if arcs is None and np.array_equal(self.aimed, self.target):  # the plan still leads there
@@ -340,11 +382,15 @@ class Controller:
         t0 = time.perf_counter()
         planned = (self.pb, self.Rb)
         moved = not np.array_equal(self.target, self.scene.target)
-        if self._update_estimate() and np.array_equal(self.aimed, self.target):
+        on_plan, target = self._update_estimate(), self.target
+        if self.filter is not None:
+            sure, target = self._sure_target()
+            on_plan = not sure
+        if on_plan and np.array_equal(self.aimed, self.target):
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
         pe, Re = self.pb, self.Rb
-        local = self._local_correction(pe, Re, planned) if self.loop.local or moved else None
+        local = self._local_correction(pe, Re, planned, target) if self.loop.local or moved else None
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
             return

@@ -68,6 +68,9 @@ class Simulation:
     protocol: dict[str, Any] | None = None
     plan: str | None = None
     correction: str = "tree"
+    estimator: str | None = None
+    """The controller's estimator (:class:`needle_ompl.simulation.controller.Loop`; None: its
+    default)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
@@ -81,7 +84,7 @@ class Simulation:
         from ..simulation.controller import Loop
 
         return Loop(self.replan_every, self.replan_time, self.open_loop,
-                    self.correction == "local" or self.cost == "risk")
+                    self.correction == "local" or self.cost == "risk", self.estimator)
 
     def jobs(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(self.envs) for r in range(self.runs)]
@@ -94,6 +97,10 @@ def check(sim: Simulation) -> None:
     if sim.correction not in CORRECTIONS:
         raise InputError("--correction", "", f"must be one of {', '.join(CORRECTIONS)}, "
                          f"got {sim.correction!r}")
+    from ..simulation.controller import ESTIMATORS
+
+    if sim.estimator is not None and sim.estimator not in ESTIMATORS:
+        raise InputError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {sim.estimator!r}")
     if sim.cost not in (*OBJECTIVES, "risk"):
         raise InputError("--cost", "", f"must be one of {', '.join(OBJECTIVES)}, risk, got {sim.cost!r}")
     for flag, value in (("--runs", sim.runs), ("--envs", sim.envs)):

@@ -1,0 +1,161 @@
+"""The controller's state estimate with its own uncertainty: an error-state extended Kalman
+filter over the needle's kinematics (:class:`TipFilter`).
+
+Nominal state: the tip frame (p, R), the curvature factor f and the bevel offset phi_o of the
+arc being executed (the needle lands at the commanded bevel angle plus an error, held until
+the next rotation, :mod:`.needle`). A commanded step (kappa, phi, l) moves the nominal frame by
+the arc of curvature kappa f at bevel angle phi + phi_o (:func:`.arcs.arc_apply`).
+
+Error state x = (dp, da, df, dphi) (8): the true tip is p + dp, its frame exp([da]) R (da a
+small world rotation), its factor f + df, its bevel offset phi_o + dphi. Per step,
+x' = F x + G e with F the first-order propagation (a rigid error moves the arc rigidly:
+dp' = dp - [p' - p]x da, da' = da; df and dphi move the arc end by the finite differences of
+the arc in f and phi) and e the per-millimetre curvature noise, e ~ N(0, kappa_noise^2) held
+over a millimetre, which bends the step like df does: as white noise its variance per step of
+l mm is kappa_noise^2 (1 mm / l), which gives one millimetre its variance. A rotation (a
+commanded bevel angle other than the last) redraws dphi: its mean 0, its variance phi_sd^2, no
+correlation. Reading: position p + dp + N(0, sd^2 I) and tangent across the frame
+(x and y components of R) with sd / BASELINE (:mod:`.sensing`); the update is injected into the
+nominal state (the error's mean returns to 0), f clipped to FACTOR_RANGE.
+
+The filter starts at the insertion pose (known: no position or direction error), f = 1 with
+variance kappa_sd^2. :meth:`TipFilter.miss` gives the predicted miss of a chain of arcs at the
+target and its covariance from the estimate's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .arcs import arc_apply, same_angle
+from .correction import chain_end
+from .needle import Uncertainty
+from .sensing import BASELINE, FACTOR_RANGE
+
+FLOOR_SD = 1e-3
+"""Smallest sd (mm; relative for the factor) the filter uses: a noise-free sensor or needle
+would make its covariance singular."""
+_H = 1e-6
+"""Finite-difference step (relative factor; rad)."""
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def rotation(v: np.ndarray) -> np.ndarray:
+    """exp([v]) (Rodrigues)."""
+    theta = float(np.linalg.norm(v))
+    if theta < 1e-15:
+        return np.eye(3)
+    K = skew(v / theta)
+    return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
+
+
+def vee(M: np.ndarray) -> np.ndarray:
+    """The small rotation of a nearly identity matrix M = exp([v])."""
+    return 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+
+
+def arc_sensitivity(p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float, factor: float):
+    """The frame after the arc (kappa factor, phi, length) from (p, R), and d(end position, end
+    rotation)/d(factor, phi) (6, 2), the rotation as a small world rotation."""
+    p1, R1 = arc_apply(p, R, kappa * factor, phi, length)
+    out = np.zeros((6, 2))
+    for c, (f, a) in enumerate(((factor + _H, phi), (factor, phi + _H))):
+        q, Q = arc_apply(p, R, kappa * f, a, length)
+        out[:3, c] = (q - p1) / _H
+        out[3:, c] = vee(Q @ R1.T) / _H
+    return p1, R1, out
+
+
+class TipFilter:
+    """The error-state Kalman filter of the module docstring, from the insertion pose (p0, R0)
+    under the noise ``u``."""
+
+    def __init__(self, p0: np.ndarray, R0: np.ndarray, u: Uncertainty) -> None:
+        self.p, self.R = p0.copy(), R0.copy()
+        self.factor = 1.0
+        self.phi_offset = 0.0
+        self.phi_cmd = 0.0
+        self.P = np.zeros((8, 8))
+        self.P[6, 6] = max(u.kappa_sd, FLOOR_SD) ** 2
+        self.q = max(u.kappa_noise, FLOOR_SD) ** 2
+        self.phi_var = max(u.phi_sd, FLOOR_SD) ** 2
+        sd = max(u.sensor_sd, FLOOR_SD)
+        self.Rm = np.diag([sd**2] * 3 + [(sd / BASELINE) ** 2] * 2)
+
+    def predict(self, kappa: float, phi: float, length: float) -> None:
+        """The commanded step (kappa, phi, length): nominal frame and covariance."""
+        if length <= 0.0:
+            return
+        if not same_angle(phi, self.phi_cmd):
+            self.phi_cmd, self.phi_offset = phi, 0.0
+            self.P[7, :] = 0.0
+            self.P[:, 7] = 0.0
+            self.P[7, 7] = self.phi_var
+        p1, R1, S = arc_sensitivity(self.p, self.R, kappa, phi + self.phi_offset, length, self.factor)
+        F = np.eye(8)
+        F[:3, 3:6] = -skew(p1 - self.p)
+        F[:6, 6:8] = S
+        G = S[:, 0]
+        Q = np.zeros((8, 8))
+        Q[:6, :6] = np.outer(G, G) * self.q / length
+        self.P = F @ self.P @ F.T + Q
+        self.p, self.R = p1, R1
+
+    def update(self, position: np.ndarray, tangent: np.ndarray) -> None:
+        """One reading (position mm, unit tangent, scene frame)."""
+        x_axis, y_axis = self.R[:, 0], self.R[:, 1]
+        r = np.concatenate([position - self.p, [tangent @ x_axis, tangent @ y_axis]])
+        H = np.zeros((5, 8))
+        H[:3, :3] = np.eye(3)
+        H[3, 3:6] = y_axis
+        H[4, 3:6] = -x_axis
+        PHt = self.P @ H.T
+        S = H @ PHt + self.Rm
+        K = np.linalg.solve(S, PHt.T).T
+        dx = K @ r
+        IKH = np.eye(8) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ self.Rm @ K.T
+        self.p = self.p + dx[:3]
+        self.R = rotation(dx[3:6]) @ self.R
+        self.factor = float(np.clip(self.factor + dx[6], *FACTOR_RANGE))
+        self.phi_offset += float(dx[7])
+
+    @property
+    def factor_sd(self) -> float:
+        return math.sqrt(self.P[6, 6])
+
+    def miss(self, b: np.ndarray, ell: np.ndarray, current: int, target: np.ndarray):
+        """The predicted miss of the chain of pieces (bend vectors ``b`` (m, 2) in the frame at
+        each piece's start, lengths ``ell``; :mod:`.correction`) from the estimated tip at
+        ``target``: its offset (2,) across the end tangent (end frame x, y), that offset's
+        covariance (2, 2) from the estimate's, and the end frame. The first ``current`` pieces
+        continue the arc being executed (its bevel offset phi_o bends them); the others start
+        with a rotation of their own (a fresh bevel error, not the estimate's)."""
+        b = _turned(b, current, self.phi_offset)
+        end, Re, _ = chain_end(self.p, self.R, b, ell)
+        axes = Re[:, :2].T
+        m = axes @ (end - target)
+        J = np.zeros((2, 8))
+        J[:, :3] = axes
+        J[:, 3:6] = -axes @ skew(end - self.p)
+        scaled = chain_end(self.p, self.R, b * (1.0 + _H / self.factor), ell)[0]
+        J[:, 6] = axes @ (scaled - end) / _H
+        if current:
+            turned = chain_end(self.p, self.R, _turned(b, current, _H), ell)[0]
+            J[:, 7] = axes @ (turned - end) / _H
+        return m, J @ self.P @ J.T, (end, Re)
+
+
+def _turned(b: np.ndarray, count: int, angle: float) -> np.ndarray:
+    """Bend vectors with the first ``count`` turned by ``angle`` (rad)."""
+    if count == 0 or angle == 0.0:
+        return b
+    c, s = math.cos(angle), math.sin(angle)
+    out = b.copy()
+    out[:count] = b[:count] @ np.array([[c, s], [-s, c]])
+    return out
