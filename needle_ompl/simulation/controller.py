@@ -68,6 +68,12 @@ STOP_AHEAD = 1e-3
 SURE = 2.0
 """With the filter (``Loop.estimator``): a replan corrects only the part of the predicted miss
 beyond SURE standard deviations of its uncertainty (Mahalanobis), none when it is within."""
+AIM = 0.15
+"""mm: with the filter, a replan leaves a predicted miss this small (every correction costs
+force, the later the more per mm of miss)."""
+HEDGE = 1.0
+"""With the filter: commands divide the planned curvature by the factor estimate plus HEDGE of
+its sd (:meth:`Controller._commanded_factor`)."""
 ESTIMATORS = ("window", "filter")
 
 
@@ -188,7 +194,7 @@ class Controller:
         ell = min(self.left, grid - self.depth, self.scene.needle.max_length - self.depth)
         if self.replanner is not None:
             ell = min(ell, self.next_replan - self.depth)
-        k_cmd = min(arc.kappa / self.factor, self.scene.needle.kappa_max)
+        k_cmd = min(arc.kappa / self._commanded_factor(), self.scene.needle.kappa_max)
         if self.problem.tissue is None:
             tissue = self.uniform_tissue
         else:
@@ -197,6 +203,14 @@ class Controller:
         cmd = Command(len(self.commanded) + 1, self.depth + ell, k_cmd, self.phi_cmd)
         self.pending = (cmd, ell, tissue)
         return cmd
+
+    def _commanded_factor(self) -> float:
+        """The factor a planned curvature is divided by: the estimate, with the filter raised by
+        HEDGE of its sd (an unsure factor bends less than planned rather than more: a shortfall
+        is a miss that later, less loaded pieces correct; an excess is f_perp where it is)."""
+        if self.filter is None:
+            return self.factor
+        return self.factor + HEDGE * self.filter.factor_sd
 
     def move_target(self, position: np.ndarray) -> None:
         """The target moved (RAS mm): the next replans correct locally toward it (the tree is
@@ -218,9 +232,10 @@ class Controller:
         self.prefix.add(cmd.kappa, ell, tissue)
         self.commanded.append((cmd.kappa, cmd.phi, ell))
         self.readings.append(reading)
-        if self.filter is not None:
+        if self.filter is not None:  # the next commands use the factor as it is now known
             self.filter.predict(cmd.kappa, cmd.phi, ell)
             self.filter.update(*reading)
+            self.factor = self.filter.factor
         self.depth = cmd.depth
         self.left -= ell
         if self.left <= 1e-9:
@@ -302,9 +317,10 @@ class Controller:
         current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
         m, S, (_, Re) = self.filter.miss(b, ell, current, self.target)
         d = math.sqrt(float(m @ np.linalg.solve(S + 1e-12 * np.eye(2), m)))
-        if d <= SURE:
+        keep = max(SURE / d, AIM / max(float(np.linalg.norm(m)), 1e-12)) if d > 0.0 else 1.0
+        if keep >= 1.0:
             return False, self.target
-        return True, self.target + Re[:, :2] @ ((SURE / d) * m)
+        return True, self.target + Re[:, :2] @ (keep * m)
 
     def _local_correction(self, pe: np.ndarray, Re: np.ndarray, planned: tuple[np.ndarray, np.ndarray],
                           target: np.ndarray) -> tuple[list[Arc], bool] | None:
