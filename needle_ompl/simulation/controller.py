@@ -74,6 +74,9 @@ force, the later the more per mm of miss)."""
 HEDGE = 1.0
 """With the filter: commands divide the planned curvature by the factor estimate plus HEDGE of
 its sd (:meth:`Controller._commanded_factor`)."""
+DIRECTION_SLACK = 0.5
+"""With the filter: a correction leaves an arrival direction within this share of the target
+cone as it is (straightening the tip costs force; the cone admits it)."""
 ESTIMATORS = ("window", "filter")
 
 
@@ -352,8 +355,9 @@ class Controller:
         """:func:`.correction.correct` with this run's reach, loads and cap (x the plan's bottleneck)."""
         P = self.problem.params
         reach = self.scene.needle.kappa_max * min(1.0, self.factor)
+        slack = 0.0 if self.filter is None else DIRECTION_SLACK * math.sin(cone)
         return correct(pe, Re, b, ell, target, arrival, P.F_p_norot, P.mu_norot * P.f_c, reach,
-                       math.sin(cone), cap * self.plan_cost, beyond)
+                       math.sin(cone), cap * self.plan_cost, beyond, slack)
 
     def _free(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray) -> list[Arc] | None:
         """The pieces as arcs if they keep CORRECTION_CLEARANCE of the clearance from obstacles."""

@@ -106,13 +106,16 @@ def _linearised(p, R, x, ell, target, target_R, fixed):
 
 def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target: np.ndarray,
             target_R: np.ndarray | None, F_p: float, mu_f_c: float, reach: float, cone: float,
-            cap: float = math.inf, beyond: float = 0.0) -> tuple[np.ndarray, float, float] | None:
+            cap: float = math.inf, beyond: float = 0.0, slack: float = 0.0
+            ) -> tuple[np.ndarray, float, float] | None:
     """The best corrected bend vectors within ``reach`` and ``cap``, the end's offset from the
     target across its tangent (the caller accepts it within ``TOLERANCE``) and that offset
     before the correction, or None when no iterate meets the arrival cone (module docstring);
     ``target_R``: the arrival frame, None when the direction is free; ``F_p``, ``mu_f_c`` (mN,
     mN/mm) the load's weights; ``beyond`` (mm): plan that follows the chain's end (a chain that
-    rejoins the plan ahead of the tip), which the pieces' loads include."""
+    rejoins the plan ahead of the tip), which the pieces' loads include. ``slack`` (< ``cone``): an
+    arrival direction off by at most this is left as it is (the step aims the end tangent at the
+    nearest direction within it, not at the arrival direction itself)."""
     if b.shape[0] == 0:
         return None
     distal = np.cumsum(ell[::-1])[::-1] - ell + beyond
@@ -134,6 +137,10 @@ def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target
             best = (x.reshape(-1, 2).copy(), miss, before)
         if miss <= TOLERANCE and met:
             break
+        if fixed and slack > 0.0:
+            off = float(np.linalg.norm(r[2:]))
+            r = r.copy()
+            r[2:] *= max(0.0, 1.0 - slack / off) if off > 0.0 else 0.0
         wk = np.where(held, 0.0, w)
         A = (J * wk) @ J.T
         try:

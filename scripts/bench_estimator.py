@@ -1,0 +1,150 @@
+"""Benchmark: the closed loop's estimator, the window fit against the Kalman filter, over the
+sensor's noise, with a reference that knows the curvature factor.
+
+    .venv/bin/python scripts/bench_estimator.py PLANS_DIR [--scenes 0 2 3] [--runs 12]
+        [--sd 0.1 0.3 0.5] [--out out/bench_estimator]
+
+PLANS_DIR holds ``scene_<i>.json``, plans of the sphere scene i (a ``simulate spheres --cost
+risk`` folder's ``plans/``). Noise ``--kappa-sd 0.15 --kappa-noise 0.1 --phi-sd 0.05`` and
+each ``--sd``; run r of scene i has the seed of ``simulate`` (SeedSequence([0, i, r])), so
+every loop meets the same needle and sensor noise (paired runs). Loops: *window* (today's
+local loop: a window fit per replan, correction to the target every 10 mm), *filter* (the
+filter loop, :class:`needle_ompl.simulation.estimator.TipFilter`), and the reference *known f*:
+the plan commanded with the run's true factor and never corrected: its excess over the plan's
+bottleneck is what the per-millimetre curvature noise alone puts on this plan (no controller
+can foresee it), its target error what the needle misses by without any correction.
+
+Per (sd, loop): executed peak minus the plan's bottleneck (median, q90 over the runs of all
+scenes) and the target error (median, q90); ``OUT/estimator.json``, ``OUT/estimator_frontier.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from needle_ompl import force  # noqa: E402
+from needle_ompl.path import from_dict, read_json  # noqa: E402
+from needle_ompl.problem import NeedleProblem  # noqa: E402
+from needle_ompl.scenes.random_spheres import random_spheres_scene  # noqa: E402
+from needle_ompl.simulation.controller import LOCAL_REPLAN_EVERY, Controller, Loop  # noqa: E402
+from needle_ompl.simulation.needle import Uncertainty  # noqa: E402
+from needle_ompl.simulation.outcome import outcome  # noqa: E402
+from needle_ompl.simulation.plant import SimulatedNeedle, run_streams  # noqa: E402
+from needle_ompl.simulation.sensing import as_received  # noqa: E402
+from needle_ompl.studies.simulations import seed_of  # noqa: E402
+
+LOOPS = ("window", "filter", "known f")
+
+
+def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) -> dict:
+    """One run of ``loop`` (module docstring): executed peak, target error, contact, replans."""
+    streams = run_streams(seed)
+    needle = SimulatedNeedle(problem.scene, plan.start_position, plan.start_rotation, u, streams.needle,
+                             streams.sensor)
+    if loop == "known f":
+        ctl = Controller(problem, plan, u, Loop(open_loop=True), streams.replanner)
+        ctl.factor = needle.factor
+    else:
+        ctl = Controller(problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True, estimator=loop),
+                         streams.replanner)
+    while (cmd := ctl.command()) is not None:
+        needle.execute(cmd)
+        ctl.observe(as_received(*needle.read()))
+    _, m = outcome(problem, needle.path(), shear=False)
+    times = [r.time for r in ctl.replans]
+    return {"peak": m["peak_force"], "error": m["target_error"], "contact": m["contact"],
+            "corrections": sum(r.outcome in ("corrected", "new") for r in ctl.replans),
+            "hz": float(np.median(1.0 / np.array(times))) if times else None}
+
+
+def figure(rows: list[dict], base: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    colours = {"window": "#b5482a", "filter": "#2a7f62", "known f": "#777777"}
+    for loop in LOOPS:
+        rs = [r for r in rows if r["loop"] == loop]
+        for stat, marker, ls in (("median", "o", "-"), ("q90", "^", "--")):
+            x = [r[f"error_{stat}"] for r in rs]
+            y = [r[f"excess_{stat}"] for r in rs]
+            ax.plot(x, y, marker=marker, ls=ls, color=colours[loop], label=f"{loop} ({stat})")
+            for r, xi, yi in zip(rs, x, y, strict=True):
+                ax.annotate(f"{r['sd']:g}", (xi, yi), textcoords="offset points", xytext=(4, 3), fontsize=7)
+    ax.set_xlabel("target error (mm)")
+    ax.set_ylabel("executed peak f_perp - plan bottleneck (mN/mm)")
+    ax.set_title("estimators over sensor sd (labels, mm); known f: no correction", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    for ext in ("png", "pdf"):
+        fig.savefig(f"{base}.{ext}", dpi=150)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("plans")
+    ap.add_argument("--scenes", type=int, nargs="+", default=None)
+    ap.add_argument("--runs", type=int, default=12)
+    ap.add_argument("--sd", type=float, nargs="+", default=[0.1, 0.3, 0.5])
+    ap.add_argument("--out", default=str(ROOT / "out" / "bench_estimator"))
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cases = []
+    for f in sorted(Path(args.plans).glob("scene_*.json")):
+        i = int(f.stem.split("_")[1])
+        body = read_json(f)
+        if (args.scenes is not None and i not in args.scenes) or not body.get("segments"):
+            continue
+        scene = random_spheres_scene(i)
+        plan = from_dict(body, str(f), scene.needle.kappa_max)
+        cases.append((i, NeedleProblem(scene, "force"), plan,
+                      force.bottleneck_cost(plan.curvature, plan.length, scene.force_model, plan.tissue)))
+    rows, runs = [], []
+    for sd in args.sd:
+        u = Uncertainty(0.15, 0.1, 0.05, sd)
+        for loop in LOOPS:
+            recs = []
+            for i, problem, plan, bottleneck in cases:
+                for r in range(args.runs):
+                    rec = execute(problem, plan, u, loop, seed_of(0, i, r))
+                    rec.update({"scene": i, "run": r, "sd": sd, "loop": loop, "bottleneck": bottleneck})
+                    recs.append(rec)
+            excess = np.array([x["peak"] - x["bottleneck"] for x in recs])
+            err = np.array([x["error"] for x in recs])
+            hz = [x["hz"] for x in recs if x["hz"] is not None]
+            row = {"sd": sd, "loop": loop, "runs": len(recs),
+                   "excess_median": float(np.median(excess)), "excess_q90": float(np.quantile(excess, 0.9)),
+                   "error_median": float(np.median(err)), "error_q90": float(np.quantile(err, 0.9)),
+                   "contacts": int(sum(x["contact"] for x in recs)),
+                   "corrections": float(np.mean([x["corrections"] for x in recs])),
+                   "replan_hz_min": float(min(hz)) if hz else None}
+            rows.append(row)
+            runs += recs
+            print(json.dumps(row), flush=True)
+    (out / "estimator.json").write_text(json.dumps({"rows": rows, "runs": runs}, indent=1) + "\n")
+    figure(rows, out / "estimator_frontier")
+    lines = ["| sensor sd (mm) | loop | excess over plan median / q90 (mN/mm) | target error median / q90 "
+             "(mm) | contacts | corrections per run |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['sd']:g} | {r['loop']} | {r['excess_median']:.2f} / {r['excess_q90']:.2f} | "
+                     f"{r['error_median']:.3f} / {r['error_q90']:.3f} | {r['contacts']} | "
+                     f"{r['corrections']:.1f} |")
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
