@@ -9,10 +9,12 @@ risk`` folder's ``plans/``). Noise ``--kappa-sd 0.15 --kappa-noise 0.1 --phi-sd 
 each ``--sd``; run r of scene i has the seed of ``simulate`` (SeedSequence([0, i, r])), so
 every loop meets the same needle and sensor noise (paired runs). Loops: *window* (today's
 local loop: a window fit per replan, correction to the target every 10 mm), *filter* (the
-filter loop, :class:`needle_ompl.simulation.estimator.TipFilter`), and the reference *known f*:
-the plan commanded with the run's true factor and never corrected: its excess over the plan's
-bottleneck is what the per-millimetre curvature noise alone puts on this plan (no controller
-can foresee it), its target error what the needle misses by without any correction.
+filter loop, :class:`needle_ompl.simulation.estimator.TipFilter`), and two references: *true
+state*, the filter loop's decisions taken from the true tip frame and factor at every replan
+(what perfect readings would allow this loop; the future curvature noise stays unknown), and
+*known f*: the plan commanded with the run's true factor and never corrected: its excess over
+the plan's bottleneck is what the per-millimetre curvature noise alone puts on this plan (no
+controller can foresee it), its target error what the needle misses by without correction.
 
 Per (sd, loop): executed peak minus the plan's bottleneck (median, q90 over the runs of all
 scenes) and the target error (median, q90); ``OUT/estimator.json``, ``OUT/estimator_frontier.png``.
@@ -41,7 +43,23 @@ from needle_ompl.simulation.plant import SimulatedNeedle, run_streams  # noqa: E
 from needle_ompl.simulation.sensing import as_received  # noqa: E402
 from needle_ompl.studies.simulations import seed_of  # noqa: E402
 
-LOOPS = ("window", "filter", "known f")
+LOOPS = ("window", "filter", "true state", "known f")
+
+
+class TrueStateController(Controller):
+    """The filter loop's decisions taken from the true tip frame, factor and bevel offset at
+    every replan (an estimate with no error: the future curvature noise stays unknown)."""
+
+    def __init__(self, needle: SimulatedNeedle, *args) -> None:
+        super().__init__(*args)
+        self.needle = needle
+
+    def _update_estimate(self) -> bool:
+        kf = self.filter
+        kf.p, kf.R, kf.factor = self.needle.p.copy(), self.needle.R.copy(), self.needle.factor
+        kf.phi_offset = self.needle.phi_true - self.needle.phi_cmd
+        kf.P = np.eye(8) * 1e-14
+        return super()._update_estimate()
 
 
 def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) -> dict:
@@ -52,6 +70,9 @@ def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) 
     if loop == "known f":
         ctl = Controller(problem, plan, u, Loop(open_loop=True), streams.replanner)
         ctl.factor = needle.factor
+    elif loop == "true state":
+        ctl = TrueStateController(needle, problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True,
+                                                                 estimator="filter"), streams.replanner)
     else:
         ctl = Controller(problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True, estimator=loop),
                          streams.replanner)
@@ -72,7 +93,7 @@ def figure(rows: list[dict], base: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
-    colours = {"window": "#b5482a", "filter": "#2a7f62", "known f": "#777777"}
+    colours = {"window": "#b5482a", "filter": "#2a7f62", "true state": "#3b5fa8", "known f": "#777777"}
     for loop in LOOPS:
         rs = [r for r in rows if r["loop"] == loop]
         for stat, marker, ls in (("median", "o", "-"), ("q90", "^", "--")):

@@ -67,8 +67,7 @@ def test_filter_factor_matches_the_exact_posterior(factor, seed):
     p0, R0, truth, readings = _readings(factor, sd, seed)
     kf = TipFilter(p0, R0, Uncertainty(prior_sd, 0.0, 0.0, sd))
     for (p, t) in readings:
-        kf.predict(KAPPA, PHI, STEP)
-        kf.update(p, t)
+        kf.observe(KAPPA, PHI, STEP, p, t)
     mean, post_sd, tip = _posterior(p0, R0, readings, sd, prior_sd)
     assert abs(kf.factor - mean) <= 0.1 * post_sd
     assert kf.factor_sd == pytest.approx(post_sd, rel=0.1)
@@ -85,8 +84,7 @@ def test_predicted_miss_covariance_matches_sampling():
     p0, R0, _, readings = _readings(1.1, sd, 3)
     kf = TipFilter(p0, R0, Uncertainty(0.15, 0.05, 0.05, sd))
     for (p, t) in readings:
-        kf.predict(KAPPA, PHI, STEP)
-        kf.update(p, t)
+        kf.observe(KAPPA, PHI, STEP, p, t)
     b = np.array([[KAPPA * kf.factor * math.cos(PHI), KAPPA * kf.factor * math.sin(PHI)]] * 2)
     ell = np.array([10.0, 10.0])
     target = kf.p + 20.0 * kf.R[:, 2]

@@ -236,8 +236,7 @@ class Controller:
         self.commanded.append((cmd.kappa, cmd.phi, ell))
         self.readings.append(reading)
         if self.filter is not None:  # the next commands use the factor as it is now known
-            self.filter.predict(cmd.kappa, cmd.phi, ell)
-            self.filter.update(*reading)
+            self.filter.observe(cmd.kappa, cmd.phi, ell, *reading)
             self.factor = self.filter.factor
         self.depth = cmd.depth
         self.left -= ell

@@ -27,9 +27,11 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
-from .arcs import arc_apply, same_angle
+from ..planners.rgrrt_tree import backward_arc
+from .arcs import same_angle
 from .correction import chain_end
 from .needle import Uncertainty
 from .sensing import BASELINE, FACTOR_RANGE
@@ -41,34 +43,68 @@ _H = 1e-6
 """Finite-difference step (relative factor; rad)."""
 
 
+@numba.njit(cache=True)
 def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+@numba.njit(cache=True)
 def rotation(v: np.ndarray) -> np.ndarray:
     """exp([v]) (Rodrigues)."""
-    theta = float(np.linalg.norm(v))
+    theta = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     if theta < 1e-15:
         return np.eye(3)
     K = skew(v / theta)
     return np.eye(3) + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
 
 
+@numba.njit(cache=True)
 def vee(M: np.ndarray) -> np.ndarray:
     """The small rotation of a nearly identity matrix M = exp([v])."""
     return 0.5 * np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
 
 
-def arc_sensitivity(p: np.ndarray, R: np.ndarray, kappa: float, phi: float, length: float, factor: float):
+@numba.njit(cache=True)
+def arc_sensitivity(p, R, kappa, phi, length, factor):
     """The frame after the arc (kappa factor, phi, length) from (p, R), and d(end position, end
     rotation)/d(factor, phi) (6, 2), the rotation as a small world rotation."""
-    p1, R1 = arc_apply(p, R, kappa * factor, phi, length)
+    p1, R1 = backward_arc(p, R, kappa * factor, phi, -length)
     out = np.zeros((6, 2))
-    for c, (f, a) in enumerate(((factor + _H, phi), (factor, phi + _H))):
-        q, Q = arc_apply(p, R, kappa * f, a, length)
+    for c in range(2):
+        f, a = (factor + _H, phi) if c == 0 else (factor, phi + _H)
+        q, Q = backward_arc(p, R, kappa * f, a, -length)
         out[:3, c] = (q - p1) / _H
         out[3:, c] = vee(Q @ R1.T) / _H
     return p1, R1, out
+
+
+@numba.njit(cache=True)
+def _step(p, R, P, factor, phi_offset, kappa, phi, length, q, y, t, Rm):
+    """One predict (the step) and update (its reading y, t) of the filter (module docstring);
+    the new (p, R, P, factor change, bevel offset change)."""
+    p1, R1, S = arc_sensitivity(p, R, kappa, phi + phi_offset, length, factor)
+    F = np.eye(8)
+    F[:3, 3:6] = -skew(p1 - p)
+    F[:6, 6:8] = S
+    G = S[:, 0].copy()
+    P = F @ P @ F.T
+    for i in range(6):
+        for j in range(6):
+            P[i, j] += G[i] * G[j] * q / length
+    H = np.zeros((5, 8))
+    H[0, 0] = H[1, 1] = H[2, 2] = 1.0
+    H[3, 3:6] = R1[:, 1]
+    H[4, 3:6] = -R1[:, 0]
+    r = np.empty(5)
+    r[:3] = y - p1
+    r[3] = t[0] * R1[0, 0] + t[1] * R1[1, 0] + t[2] * R1[2, 0]
+    r[4] = t[0] * R1[0, 1] + t[1] * R1[1, 1] + t[2] * R1[2, 1]
+    PHt = P @ H.T
+    K = np.linalg.solve(H @ PHt + Rm, PHt.T).T
+    dx = K @ r
+    IKH = np.eye(8) - K @ H
+    P = IKH @ P @ IKH.T + K @ Rm @ K.T
+    return p1 + dx[:3], rotation(dx[3:6]) @ R1, P, dx[6], dx[7]
 
 
 class TipFilter:
@@ -87,8 +123,10 @@ class TipFilter:
         sd = max(u.sensor_sd, FLOOR_SD)
         self.Rm = np.diag([sd**2] * 3 + [(sd / BASELINE) ** 2] * 2)
 
-    def predict(self, kappa: float, phi: float, length: float) -> None:
-        """The commanded step (kappa, phi, length): nominal frame and covariance."""
+    def observe(self, kappa: float, phi: float, length: float, position: np.ndarray,
+                tangent: np.ndarray) -> None:
+        """The commanded step (kappa, phi, length) and the reading after it (position mm, unit
+        tangent, scene frame)."""
         if length <= 0.0:
             return
         if not same_angle(phi, self.phi_cmd):
@@ -96,34 +134,11 @@ class TipFilter:
             self.P[7, :] = 0.0
             self.P[:, 7] = 0.0
             self.P[7, 7] = self.phi_var
-        p1, R1, S = arc_sensitivity(self.p, self.R, kappa, phi + self.phi_offset, length, self.factor)
-        F = np.eye(8)
-        F[:3, 3:6] = -skew(p1 - self.p)
-        F[:6, 6:8] = S
-        G = S[:, 0]
-        Q = np.zeros((8, 8))
-        Q[:6, :6] = np.outer(G, G) * self.q / length
-        self.P = F @ self.P @ F.T + Q
-        self.p, self.R = p1, R1
-
-    def update(self, position: np.ndarray, tangent: np.ndarray) -> None:
-        """One reading (position mm, unit tangent, scene frame)."""
-        x_axis, y_axis = self.R[:, 0], self.R[:, 1]
-        r = np.concatenate([position - self.p, [tangent @ x_axis, tangent @ y_axis]])
-        H = np.zeros((5, 8))
-        H[:3, :3] = np.eye(3)
-        H[3, 3:6] = y_axis
-        H[4, 3:6] = -x_axis
-        PHt = self.P @ H.T
-        S = H @ PHt + self.Rm
-        K = np.linalg.solve(S, PHt.T).T
-        dx = K @ r
-        IKH = np.eye(8) - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ self.Rm @ K.T
-        self.p = self.p + dx[:3]
-        self.R = rotation(dx[3:6]) @ self.R
-        self.factor = float(np.clip(self.factor + dx[6], *FACTOR_RANGE))
-        self.phi_offset += float(dx[7])
+        self.p, self.R, self.P, df, dphi = _step(self.p, self.R, self.P, self.factor, self.phi_offset, kappa,
+                                                 phi, length, self.q, np.asarray(position, float),
+                                                 np.asarray(tangent, float), self.Rm)
+        self.factor = float(np.clip(self.factor + df, *FACTOR_RANGE))
+        self.phi_offset += float(dphi)
 
     @property
     def factor_sd(self) -> float:
