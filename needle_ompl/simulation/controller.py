@@ -68,9 +68,11 @@ STOP_AHEAD = 1e-3
 SURE = 2.0
 """With the filter (``Loop.estimator``): a replan corrects only the part of the predicted miss
 beyond SURE standard deviations of its uncertainty (Mahalanobis), none when it is within."""
-AIM = 0.15
+AIM = 0.3
 """mm: with the filter, a replan leaves a predicted miss this small (every correction costs
-force, the later the more per mm of miss)."""
+force, the later the more per mm of miss; on four sphere scenes x 12 paired runs, 0.3 instead
+of 0 lowered the median executed peak by up to 0.5 mN/mm for a median target error of 0.3 mm
+instead of 0.2)."""
 HEDGE = 1.0
 """With the filter: commands divide the planned curvature by the factor estimate plus HEDGE of
 its sd (:meth:`Controller._commanded_factor`)."""
