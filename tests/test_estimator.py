@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from needle_ompl import force
 from needle_ompl.geometry import frame_from_direction
 from needle_ompl.simulation.estimator import TipFilter
 from needle_ompl.simulation.needle import Uncertainty
@@ -103,3 +104,35 @@ def test_predicted_miss_covariance_matches_sampling():
     ends = np.array(ends)
     np.testing.assert_allclose(ends.mean(axis=0), m, atol=0.1 * math.sqrt(np.trace(S)))
     np.testing.assert_allclose(np.cov(ends.T), S, rtol=0.15, atol=0.02 * np.trace(S))
+
+
+def test_sensor_noise_alone_brings_no_corrections():
+    """A needle that executes its plan exactly, read with 0.3 mm noise: the filter loop finds
+    no miss it is sure of and corrects (almost) never; the window fit corrects at every replan,
+    chasing its own estimate's noise. Both end near the target."""
+    from needle_ompl.driver.planning import plan
+    from needle_ompl.problem import NeedleProblem
+    from needle_ompl.scenes.random_spheres import random_spheres_scene
+    from needle_ompl.simulation.controller import Loop
+    from needle_ompl.simulation.outcome import outcome
+    from needle_ompl.simulation.run import simulate
+
+    scene = random_spheres_scene(0)
+    path = plan(scene, "force", "rgrrt", 0.5, 0).path
+    problem = NeedleProblem(scene, "force")
+    u = Uncertainty(0.0, 0.0, 0.0, 0.3)
+    bottleneck = force.bottleneck_cost(path.curvature, path.length, scene.force_model)
+    counts = {}
+    for estimator in ("filter", "window"):
+        n = replans = 0
+        for seed in range(4):
+            ex = simulate(problem, path, u, Loop(10.0, local=True, estimator=estimator), seed)
+            n += sum(r.outcome != "on plan" for r in ex.replans)
+            replans += len(ex.replans)
+            measured = outcome(problem, ex.path, shear=False)[1]
+            assert measured["target_error"] <= 1.0
+            if estimator == "filter":  # the plan executed as planned: its own bottleneck
+                assert measured["peak_force"] <= 1.01 * bottleneck
+        counts[estimator] = (n, replans)
+    assert counts["filter"][0] <= 0.1 * counts["filter"][1]
+    assert counts["window"][0] >= 0.8 * counts["window"][1]
