@@ -101,7 +101,10 @@ def figure(rows: list[dict], base: Path) -> None:
             y = [r[f"excess_{stat}"] for r in rs]
             ax.plot(x, y, marker=marker, ls=ls, color=colours[loop], label=f"{loop} ({stat})")
             for r, xi, yi in zip(rs, x, y, strict=True):
-                ax.annotate(f"{r['sd']:g}", (xi, yi), textcoords="offset points", xytext=(4, 3), fontsize=7)
+                if loop in ("true state", "known f") and r is not rs[0]:
+                    continue  # the same at every sd: labelled once
+                label = f"{r['sd']:g}" if loop in ("window", "filter") else "any sd"
+                ax.annotate(label, (xi, yi), textcoords="offset points", xytext=(4, 3), fontsize=7)
     ax.set_xlabel("target error (mm)")
     ax.set_ylabel("executed peak f_perp - plan bottleneck (mN/mm)")
     ax.set_title("estimators over sensor sd (labels, mm); known f: no correction", fontsize=9)

@@ -37,8 +37,8 @@ from .needle import Uncertainty
 from .sensing import BASELINE, FACTOR_RANGE
 
 FLOOR_SD = 1e-3
-"""Smallest sd (mm; relative for the factor) the filter uses: a noise-free sensor or needle
-would make its covariance singular."""
+"""mm: smallest sensor sd the filter uses (a noise-free sensor would make the update's
+covariance singular); a needle told to be noise-free has no factor or bevel uncertainty."""
 _H = 1e-6
 """Finite-difference step (relative factor; rad)."""
 
@@ -117,9 +117,9 @@ class TipFilter:
         self.phi_offset = 0.0
         self.phi_cmd = 0.0
         self.P = np.zeros((8, 8))
-        self.P[6, 6] = max(u.kappa_sd, FLOOR_SD) ** 2
-        self.q = max(u.kappa_noise, FLOOR_SD) ** 2
-        self.phi_var = max(u.phi_sd, FLOOR_SD) ** 2
+        self.P[6, 6] = u.kappa_sd**2
+        self.q = u.kappa_noise**2
+        self.phi_var = u.phi_sd**2
         sd = max(u.sensor_sd, FLOOR_SD)
         self.Rm = np.diag([sd**2] * 3 + [(sd / BASELINE) ** 2] * 2)
 
