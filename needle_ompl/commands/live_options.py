@@ -32,7 +32,8 @@ def loop_of(args: argparse.Namespace):
     for flag, value in (("--replan-every", ex["replan_every"]), ("--replan-time", ex["replan_time"])):
         if not (math.isfinite(value) and value > 0):
             raise InputError(flag, "", f"must be a positive number, got {value}")
-    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local")
+    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local",
+                ex["estimator"])
     return loop, ex["correction"]
 
 

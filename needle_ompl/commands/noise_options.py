@@ -39,7 +39,8 @@ def add_noise_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--loop`` (``--open-loop``), ``--correction``, ``--replan-every``, ``--replan-time``."""
+    """``--loop`` (``--open-loop``), ``--correction``, ``--estimator``, ``--replan-every``,
+    ``--replan-time``."""
     parser.add_argument("--loop", choices=("closed", "open"), default=defaults.LOOP,
                         help=f"closed: correct from the sensed tip; open: execute the plan unchanged "
                         f"(default {defaults.LOOP})")
@@ -50,6 +51,11 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     every = ", ".join(f"{v:g} with {k} correction" for k, v in defaults.REPLAN_EVERY.items())
     parser.add_argument("--replan-every", type=float, default=None, metavar="MM",
                         help=f"closed loop: insertion between replans (default {every})")
+    parser.add_argument("--estimator", choices=("window", "filter"), default=None,
+                        help="closed loop's estimate: a fit of the last readings at each replan (window), "
+                        "or a Kalman filter over every reading whose corrections are only the part of the "
+                        "predicted miss it is sure of (filter); default: filter with local correction, "
+                        "window with the tree")
     parser.add_argument("--replan-time", type=float, default=defaults.REPLAN_TIME, metavar="S",
                         help="closed loop: longest tree replan; past it the previous plan is kept "
                         f"(default {defaults.REPLAN_TIME:g})")
@@ -65,7 +71,8 @@ def execution_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The execution the options ask for (module docstring); not yet checked."""
     every = args.replan_every if args.replan_every is not None else defaults.REPLAN_EVERY[args.correction]
     return {**{name: getattr(args, name) for name in NOISE_FLAGS}, "loop": args.loop,
-            "correction": args.correction, "replan_every": every, "replan_time": args.replan_time}
+            "correction": args.correction, "replan_every": every, "replan_time": args.replan_time,
+            "estimator": args.estimator}
 
 
 def describe(execution: Mapping[str, Any]) -> str:

@@ -57,7 +57,8 @@ def spec_from_args(args: argparse.Namespace, runs: int):
     for flag, value in (("--replan-every", ex["replan_every"]), ("--replan-time", ex["replan_time"])):
         if not (math.isfinite(value) and value > 0):
             raise InputError(flag, "", f"must be a positive number, got {value}")
-    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local")
+    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local",
+                ex["estimator"])
     spec = RiskSpec(Uncertainty(ex["kappa_sd"], ex["kappa_noise"], ex["phi_sd"], ex["sensor_sd"]), loop,
                     runs, args.alpha, args.risk_seed)
     spec.check()

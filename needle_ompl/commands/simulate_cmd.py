@@ -4,7 +4,7 @@ force-aware replanning from the sensed tip (or open loop), many runs, resumable.
     simulate SCENE.yaml|lung|spheres --runs N (--time T | --plan PLAN.json) [--envs E]
              [--kappa-sd S] [--kappa-noise S2] [--phi-sd A] [--sensor-sd E] [--replan-every D]
              [--replan-time R] [--cost force|length|risk] [--loop closed|open | --open-loop]
-             [--correction local|tree] [--seed K]
+             [--correction local|tree] [--estimator window|filter] [--seed K]
              [--workers W | --scheduler ADDR] --out DIR [--resume]
 
 The noise and controller options and their defaults are ``risk``'s and ``plan --risk-runs``'
@@ -60,7 +60,8 @@ def simulation_from_args(args: argparse.Namespace):
     return Simulation(scene, args.runs, args.time if args.time is not None else 1.0, args.envs, args.cost,
                       args.seed, ex["kappa_sd"], ex["kappa_noise"], ex["phi_sd"], ex["sensor_sd"],
                       ex["replan_every"], ex["replan_time"], ex["loop"] == "open", protocol,
-                      None if args.plan is None else str(Path(args.plan).resolve()), ex["correction"])
+                      None if args.plan is None else str(Path(args.plan).resolve()), ex["correction"],
+                      ex["estimator"])
 
 
 def run(args: argparse.Namespace) -> int:

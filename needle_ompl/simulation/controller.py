@@ -34,7 +34,8 @@ from ..problem import NeedleProblem
 from ..world.collision import CHECK_SPACING
 from . import defaults
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, same_angle
-from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
+from .correction import PIECE, TOLERANCE, as_arcs, chain_end, correct, pieces
+from .estimator import TipFilter
 from .needle import Uncertainty
 from .replanner import CONE, TARGET_CONE, Prefix, Replanner
 from .sensing import WINDOW, angle_between, fit_factor, fit_tip, model_sd, trace
@@ -66,6 +67,21 @@ CORRECTION_CLEARANCE = 0.5
 to a plan that kept all of it; the tree replanner keeps all)."""
 STOP_AHEAD = 1e-3
 """mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
+SURE = 2.0
+"""With the filter (``Loop.estimator``): a replan corrects only the part of the predicted miss
+beyond SURE standard deviations of its uncertainty (Mahalanobis), none when it is within."""
+AIM = 0.3
+"""mm: with the filter, a replan leaves a predicted miss this small (every correction costs
+force, the later the more per mm of miss; on four sphere scenes x 12 paired runs, 0.3 instead
+of 0 lowered the median executed peak by up to 0.5 mN/mm for a median target error of 0.3 mm
+instead of 0.2)."""
+HEDGE = 1.0
+"""With the filter: commands divide the planned curvature by the factor estimate plus HEDGE of
+its sd (:meth:`Controller._commanded_factor`)."""
+DIRECTION_SLACK = 0.5
+"""With the filter: a correction leaves an arrival direction within this share of the target
+cone as it is (straightening the tip costs force; the cone admits it)."""
+ESTIMATORS = ("window", "filter")
 
 
 @dataclass(frozen=True)
@@ -78,6 +94,17 @@ class Loop:
     open_loop: bool = False
     local: bool = False
     """Correct the rest of the plan locally (:mod:`.correction`) before searching the tree."""
+    estimator: str | None = None
+    """How the tip and factor are estimated: "window" (a Gauss-Newton step on the factor and a
+    fit of the last WINDOW mm per replan, :mod:`.sensing`; the plan stands when the estimate is
+    on it) or "filter" (:class:`.estimator.TipFilter` over every reading; a replan corrects only
+    the part of the predicted miss the estimate is sure of, ``SURE``); None: the filter with
+    ``local``, the window without."""
+
+    @property
+    def estimate(self) -> str:
+        """The estimator this loop uses (``estimator`` or its default)."""
+        return self.estimator or ("filter" if self.local else "window")
 
 
 @dataclass
@@ -118,7 +145,11 @@ class Controller:
                  rng: np.random.Generator) -> None:
         self.problem, self.plan, self.u, self.loop = problem, plan, u, loop
         self.scene = problem.scene
+        if loop.estimate not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {loop.estimator!r}")
         self.replanner = None if loop.open_loop else Replanner(problem, plan, rng)
+        self.filter = (TipFilter(plan.start_position, plan.start_rotation, u)
+                       if loop.estimate == "filter" and not loop.open_loop else None)
         self.pb, self.Rb = plan.start_position.copy(), plan.start_rotation.copy()
         self.arcs: list[Arc] = arcs_of_path(plan)
         self.left = self.arcs[0].length if self.arcs else 0.0
@@ -173,7 +204,7 @@ class Controller:
         ell = min(self.left, grid - self.depth, self.scene.needle.max_length - self.depth)
         if self.replanner is not None:
             ell = min(ell, self.next_replan - self.depth)
-        k_cmd = min(arc.kappa / self.factor, self.scene.needle.kappa_max)
+        k_cmd = min(arc.kappa / self._commanded_factor(), self.scene.needle.kappa_max)
         if self.problem.tissue is None:
             tissue = self.uniform_tissue
         else:
@@ -199,6 +230,14 @@ class Controller:
             return f"the predicted shaft of the step to {cmd.depth:.2f} mm crosses an obstacle"
         return None
 
+    def _commanded_factor(self) -> float:
+        """The factor a planned curvature is divided by: the estimate, with the filter raised by
+        HEDGE of its sd (an unsure factor bends less than planned rather than more: a shortfall
+        is a miss that later, less loaded pieces correct; an excess is f_perp where it is)."""
+        if self.filter is None:
+            return self.factor
+        return self.factor + HEDGE * self.filter.factor_sd
+
     def move_target(self, position: np.ndarray) -> None:
         """The target moved (RAS mm): the next replans correct locally toward it (the tree is
         rooted at the scene's target, so it is searched only while the target is there)."""
@@ -219,6 +258,9 @@ class Controller:
         self.prefix.add(cmd.kappa, ell, tissue)
         self.commanded.append((cmd.kappa, cmd.phi, ell))
         self.readings.append(reading)
+        if self.filter is not None:  # the next commands use the factor as it is now known
+            self.filter.observe(cmd.kappa, cmd.phi, ell, *reading)
+            self.factor = self.filter.factor
         self.depth = cmd.depth
         self.left -= ell
         if self.left <= 1e-9:
@@ -275,7 +317,14 @@ class Controller:
         return arc
 
     def _update_estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Estimate the curvature factor and the tip frame from the readings so far."""
+        """Estimate the curvature factor and the tip frame from the readings so far; whether
+        the estimate lies on the dead-reckoned frame (ON_PLAN)."""
+        if self.filter is not None:
+            pe, Re, self.factor = self.filter.p.copy(), self.filter.R.copy(), self.filter.factor
+            on_plan = (np.linalg.norm(pe - self.pb) <= ON_PLAN
+                       and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN)
+            self.pb, self.Rb = pe, Re
+            return on_plan
         steps = np.array(self.commanded)
         self.factor = fit_factor(self.factor, steps, np.array([r[0] for r in self.readings[1:]]),
                                  self.plan.start_position, self.plan.start_rotation, self.u.sensor_sd)
@@ -285,8 +334,21 @@ class Controller:
         self.pb, self.Rb = pe, Re
         return on_plan
 
-    def _local_correction(self, pe: np.ndarray, Re: np.ndarray,
-                          planned: tuple[np.ndarray, np.ndarray]) -> tuple[list[Arc], bool] | None:
+    def _sure_target(self) -> tuple[bool, np.ndarray]:
+        """Whether the filter is sure the rest of the plan misses the target (by more than SURE
+        standard deviations of the predicted miss), and the point to aim at: the target moved
+        across the predicted end tangent by the unsure part of the miss (SURE sigmas along it)."""
+        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, self.Rb, bevel_angle)
+        current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
+        m, S, (_, Re) = self.filter.miss(b, ell, current, self.target)
+        d = math.sqrt(float(m @ np.linalg.solve(S + 1e-12 * np.eye(2), m)))
+        keep = max(SURE / d, AIM / max(float(np.linalg.norm(m)), 1e-12)) if d > 0.0 else 1.0
+        if keep >= 1.0:
+            return False, self.target
+        return True, self.target + Re[:, :2] @ (keep * m)
+
+    def _local_correction(self, pe: np.ndarray, Re: np.ndarray, planned: tuple[np.ndarray, np.ndarray],
+                          target: np.ndarray) -> tuple[list[Arc], bool] | None:
         """The rest of the plan corrected locally from the estimate, free of obstacles, and
         whether it meets the target (within TOLERANCE); a correction that does not is returned
         only if it at least halves the miss. Caps rise in turn (CAPS); at each, a correction
@@ -297,7 +359,7 @@ class Controller:
         arrival = None if self.problem.free_target_direction else self.problem.target_rotation
         partial = None
         for cap in CAPS:
-            found = self._correct(pe, Re, b, ell, self.target, arrival, TARGET_CONE, cap, 0.0)
+            found = self._correct(pe, Re, b, ell, target, arrival, TARGET_CONE, cap, 0.0)
             if found is not None and found[1] <= TOLERANCE:
                 arcs = self._free(pe, Re, found[0], ell)
                 if arcs is None and np.array_equal(self.aimed, self.target):  # the plan still leads there
@@ -315,8 +377,9 @@ class Controller:
         """:func:`.correction.correct` with this run's reach, loads and cap (x the plan's bottleneck)."""
         P = self.problem.params
         reach = self.scene.needle.kappa_max * min(1.0, self.factor)
+        slack = 0.0 if self.filter is None else DIRECTION_SLACK * math.sin(cone)
         return correct(pe, Re, b, ell, target, arrival, P.F_p_norot, P.mu_norot * P.f_c, reach,
-                       math.sin(cone), cap * self.plan_cost, beyond)
+                       math.sin(cone), cap * self.plan_cost, beyond, slack)
 
     def _free(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray) -> list[Arc] | None:
         """The pieces as arcs if they keep CORRECTION_CLEARANCE of the clearance from obstacles."""
@@ -361,11 +424,15 @@ class Controller:
         t0 = time.perf_counter()
         planned = (self.pb, self.Rb)
         moved = not np.array_equal(self.target, self.scene.target)
-        if self._update_estimate() and np.array_equal(self.aimed, self.target):
+        on_plan, target = self._update_estimate(), self.target
+        if self.filter is not None:
+            sure, target = self._sure_target()
+            on_plan = not sure
+        if on_plan and np.array_equal(self.aimed, self.target):
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
         pe, Re = self.pb, self.Rb
-        local = self._local_correction(pe, Re, planned) if self.loop.local or moved else None
+        local = self._local_correction(pe, Re, planned, target) if self.loop.local or moved else None
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
             return

@@ -63,7 +63,7 @@ class RiskSpec:
         return {"kappa_sd": u.kappa_sd, "kappa_noise": u.kappa_noise, "phi_sd": u.phi_sd,
                 "sensor_sd": u.sensor_sd, "loop": "open" if lp.open_loop else "closed",
                 "correction": "local" if lp.local else "tree", "replan_every": lp.replan_every,
-                "replan_time": lp.replan_time, "seed": self.seed}
+                "replan_time": lp.replan_time, "estimator": lp.estimator, "seed": self.seed}
 
 
 def cvar(values: np.ndarray, level: float = 0.9) -> float:

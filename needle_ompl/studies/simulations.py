@@ -70,6 +70,9 @@ class Simulation:
     protocol: dict[str, Any] | None = None
     plan: str | None = None
     correction: str = defaults.CORRECTION
+    estimator: str | None = None
+    """The controller's estimator (:class:`needle_ompl.simulation.controller.Loop`; None: its
+    default)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": DEFINITION_FORMAT, "version": 1, **asdict(self)}
@@ -82,7 +85,8 @@ class Simulation:
     def loop(self):
         from ..simulation.controller import Loop
 
-        return Loop(self.replan_every, self.replan_time, self.open_loop, self.correction == "local")
+        return Loop(self.replan_every, self.replan_time, self.open_loop, self.correction == "local",
+                    self.estimator)
 
     def noise(self) -> dict[str, Any]:
         """The noise and controller run, as a risk block's ``noise``
@@ -90,7 +94,7 @@ class Simulation:
         return {"kappa_sd": self.kappa_sd, "kappa_noise": self.kappa_noise, "phi_sd": self.phi_sd,
                 "sensor_sd": self.sensor_sd, "loop": "open" if self.open_loop else "closed",
                 "correction": self.correction, "replan_every": self.replan_every,
-                "replan_time": self.replan_time, "seed": self.seed}
+                "replan_time": self.replan_time, "estimator": self.estimator, "seed": self.seed}
 
     def jobs(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(self.envs) for r in range(self.runs)]
@@ -103,6 +107,10 @@ def check(sim: Simulation) -> None:
     if sim.correction not in CORRECTIONS:
         raise InputError("--correction", "", f"must be one of {', '.join(CORRECTIONS)}, "
                          f"got {sim.correction!r}")
+    from ..simulation.controller import ESTIMATORS
+
+    if sim.estimator is not None and sim.estimator not in ESTIMATORS:
+        raise InputError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {sim.estimator!r}")
     if sim.cost not in (*OBJECTIVES, "risk"):
         raise InputError("--cost", "", f"must be one of {', '.join(OBJECTIVES)}, risk, got {sim.cost!r}")
     for flag, value in (("--runs", sim.runs), ("--envs", sim.envs)):
