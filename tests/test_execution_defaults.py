@@ -15,7 +15,7 @@ from needle_ompl.simulation import defaults
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = {"kappa_sd": 0.15, "kappa_noise": 0.1, "phi_sd": 0.05, "sensor_sd": 0.3, "loop": "closed",
-            "correction": "local", "replan_every": 10.0, "replan_time": 0.1}
+            "correction": "local", "replan_every": 10.0, "replan_time": 0.1, "estimator": None}
 """The risk study's protocol (docs/simulation.md), written out here independently of the code."""
 COMMANDS = {"simulate": ["simulate", "scene.yaml", "--runs", "1", "--out", "o"], "risk": ["risk", "p.json"],
             "plan": ["plan", "scene.yaml", "--risk-runs", "5"]}
@@ -36,7 +36,7 @@ def test_explicit_options_resolve_alike_in_every_command(command):
              "--correction", "tree", "--replan-time", "0.05"]
     ex = execution_from_args(_parse([*COMMANDS[command], *extra]))
     assert ex == {"kappa_sd": 0.0, "kappa_noise": 0.0, "phi_sd": 0.0, "sensor_sd": 0.0, "loop": "closed",
-                  "correction": "tree", "replan_every": 2.0, "replan_time": 0.05}
+                  "correction": "tree", "replan_every": 2.0, "replan_time": 0.05, "estimator": None}
     # --open-loop and --loop open are one option; --replan-every overrides the correction's interval
     for words in (["--open-loop"], ["--loop", "open"]):
         assert execution_from_args(_parse([*COMMANDS[command], *words]))["loop"] == "open"

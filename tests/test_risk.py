@@ -110,7 +110,7 @@ def test_risk_and_simulate_plan_execute_the_same_runs(planned, tmp_path, capsys,
     if name == "defaults":
         assert block["noise"] == {"kappa_sd": 0.15, "kappa_noise": 0.1, "phi_sd": 0.05, "sensor_sd": 0.3,
                                   "loop": "closed", "correction": "local", "replan_every": 10.0,
-                                  "replan_time": 0.1, "seed": 7}
+                                  "replan_time": 0.1, "estimator": None, "seed": 7}
 
 
 def test_plan_risk_runs_writes_the_block(tmp_path, capsys):
