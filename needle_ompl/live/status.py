@@ -23,10 +23,13 @@ PATH_SPACING = 1.0
 """mm between the points of ``PlannedPath``."""
 
 
+
 class Predictor:
     """:meth:`status` of one controller. The predicted insertion (commanded prefix x factor, then
     the rest of the plan) is the same shape after every step that keeps the plan, so its peak is
-    computed again only when a replan, a new factor or an extension past the plan changed it."""
+    computed again at each replan (with the factor estimated then) and when the insertion is
+    extended past the plan; between replans the filter's factor moves only a little after each
+    reading (a bottleneck costs about 1 ms, a step's budget)."""
 
     def __init__(self, ctl: Controller) -> None:
         self.ctl = ctl
@@ -40,7 +43,7 @@ class Predictor:
         p, R = ctl.pb, ctl.Rb
         for k, phi, ell in rest:
             p, R = arc_apply(p, R, k, phi, ell)
-        key = (len(ctl.replans), ctl.factor, ctl.extended, len(rest) == 0)
+        key = (len(ctl.replans), ctl.extended, len(rest) == 0)
         if key != self._key:
             self._key, self._peak = key, self._predicted_peak(rest)
         model = ctl.scene.force_model
