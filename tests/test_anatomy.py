@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 import yaml
@@ -87,8 +87,7 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
 
 
 def cli(*argv, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "needle_ompl.cli", *map(str, argv)],
-                          capture_output=True, text=True, cwd=cwd)
+    return clirun.run(*argv, cwd=cwd)
 
 
 def from_segmentation(inputs, kind: str, out: Path, *extra) -> subprocess.CompletedProcess:

@@ -15,9 +15,9 @@ import json
 import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 
@@ -100,8 +100,7 @@ def live_url(plan_files):
 @pytest.fixture(scope="module")
 def static_html(plan_files, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("html") / "view.html"
-    done = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "view", *map(str, plan_files),
-                           "--html", str(out)], capture_output=True, text=True, timeout=180)
+    done = clirun.run("view", *plan_files, "--html", out)
     assert done.returncode == 0, done.stderr
     return out
 

@@ -1,4 +1,5 @@
-"""The command line itself: --version, --help without numerical libraries, negative vectors."""
+"""The command line itself: --version, --help without numerical libraries (each in a process of
+its own), every command's options, negative vectors."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import subprocess
 import sys
 from importlib.metadata import version
 
+import clirun
 import pytest
 
 from needle_ompl.cli import build_parser, join_negative_values, selected_command
@@ -34,9 +36,8 @@ def test_help_loads_no_numerical_library():
 
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))
-@pytest.mark.slow
 def test_every_command_has_its_options(name):
-    r = subprocess.run([*CLI, name, "--help"], capture_output=True, text=True)
+    r = clirun.run(name, "--help")
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith(f"usage: needle-ompl {name}")
 

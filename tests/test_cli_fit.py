@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
+import clirun
 import pytest
 
 from needle_ompl import params
@@ -49,9 +48,8 @@ def test_bench_data_says_synthetic(bench, capsys, tmp_path):
 def test_fit_json_contract(bench, tmp_path, method, model):
     out, _ = bench
     pfile = tmp_path / "p.json"
-    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "fit", str(out), "--method", method,
-                        "--model", model, "--train-fraction", "0.5", "--seed", "1", "--out", str(pfile),
-                        "--json", "--permutations", "999"], capture_output=True, text=True)
+    r = clirun.run("fit", out, "--method", method, "--model", model, "--train-fraction", "0.5", "--seed", "1",
+                   "--out", pfile, "--json", "--permutations", "999")
     assert r.returncode == 0, r.stderr
     obj = json.loads(r.stdout)
     assert {"params", "tau_D", "p_value", "train_runs"} <= set(obj)
@@ -63,8 +61,7 @@ def test_fit_json_contract(bench, tmp_path, method, model):
     assert p.to_dict() == obj["params"]
     path = tmp_path / "path.json"
     path.write_text(json.dumps(EXAMPLE_PATH))
-    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "force", str(path), "--params", str(pfile),
-                        "--json"], capture_output=True, text=True)
+    r = clirun.run("force", path, "--params", pfile, "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["model"] == obj["params"]
 

@@ -1,22 +1,19 @@
-"""`needle-ompl force` end to end in a subprocess: contract fields and bad input."""
+"""`needle-ompl force` through the CLI's entry point (tests/clirun.py): contract fields and bad input."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
+import clirun
 import numpy as np
 import pytest
 
 from needle_ompl import force
 from needle_ompl.params import PRESETS
 
-EXE = [sys.executable, "-m", "needle_ompl.cli", "force"]
-
 
 def run(*args, cwd=None):
-    return subprocess.run([*EXE, *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    return clirun.run("force", *args, cwd=cwd)
 
 
 def write(path, obj):

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
+import clirun
 import nibabel as nib
 import numpy as np
 import pytest
@@ -23,11 +23,9 @@ from needle_ompl.scene import load as load_scene
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 from needle_ompl.world.closest import closest_approaches, describe
 
-CLI = [sys.executable, "-m", "needle_ompl.cli"]
-
 
 def cli(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
+    return clirun.run(*args)
 
 
 def nearest(points: np.ndarray, targets: np.ndarray) -> np.ndarray:

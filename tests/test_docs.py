@@ -1,8 +1,8 @@
 """The documentation site: built by MkDocs in strict mode, once per session.
 
 * Every command's page lists exactly the options its ``needle-ompl COMMAND --help`` prints
-  (the real CLI in a subprocess; each sub-command of ``scene`` and ``experiment`` against its
-  own ``--help``).
+  (the CLI's entry point, tests/clirun.py; each sub-command of ``scene`` and ``experiment``
+  against its own ``--help``).
 * Every module found by importing the packages (``needle_ompl`` and the plugin packages the
   entry points name) has an API page carrying its docstring.
 * A broken internal link fails the strict build, naming the link (a copy of the site's
@@ -30,6 +30,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from pkgutil import walk_packages
 
+import clirun
 import pytest
 
 from needle_ompl.commands import COMMANDS
@@ -89,8 +90,7 @@ def page_options(page: str) -> dict[str, set[str]]:
 
 
 def cli_help(*words: str) -> str:
-    done = subprocess.run([sys.executable, "-m", "needle_ompl.cli", *words, "--help"],
-                          capture_output=True, text=True, timeout=60, env=os.environ | {"COLUMNS": "100"})
+    done = clirun.run(*words, "--help", env={"COLUMNS": "100"})
     assert done.returncode == 0, done.stderr
     return done.stdout
 

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 from jobfiles import wait_for_lines
@@ -28,9 +29,8 @@ def _records(folder: Path) -> list[dict]:
     return [json.loads(line) for line in (folder / RESULTS).read_text().splitlines()]
 
 
-def _study(folder: Path, *args: str, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, "experiment", *args, "--out", str(folder)], capture_output=True,
-                          text=True, timeout=kw.get("timeout", 300))
+def _study(folder: Path, *args: str) -> subprocess.CompletedProcess:
+    return clirun.run("experiment", *args, "--out", folder)
 
 
 @pytest.mark.slow
@@ -77,8 +77,7 @@ def test_study_summary_matches_an_independent_recount(tmp_path):
         assert (out / "example.png").stat().st_size > 10_000
     # the report regenerates the same summary from the results alone
     (out / "summary.json").unlink()
-    rep = subprocess.run([*CLI, "experiment", "report", str(out)], capture_output=True, text=True,
-                         timeout=120)
+    rep = clirun.run("experiment", "report", out)
     assert rep.returncode == 0, rep.stderr
     assert json.loads((out / "summary.json").read_text())["force_ratio"] == summary["force_ratio"]
 

@@ -11,10 +11,9 @@ from __future__ import annotations
 import json
 import math
 import re
-import subprocess
-import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 import trimesh
@@ -27,12 +26,11 @@ from needle_ompl.params import NONROTATING_MIN_FRACTION, ROTATING_MAX_FRACTION
 from needle_ompl.path import NeedlePath
 
 ROOT = Path(__file__).resolve().parents[1]
-EXE = [sys.executable, "-m", "needle_ompl.cli", "export"]
 LPS = np.array([-1.0, -1.0, 1.0])
 
 
 def run(*args, cwd=None):
-    return subprocess.run([*EXE, *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    return clirun.run("export", *args, cwd=cwd)
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 import yaml
@@ -21,8 +22,8 @@ DEFAULT = ROOT / "scenes" / "default.yaml"
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
 
-def cli(*args, **kw):
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, **kw)
+def cli(*args):
+    return clirun.run(*args)
 
 
 def plan_dict(scene, objective="force", seed=3, iterations=20_000):
@@ -58,7 +59,9 @@ def test_random_sphere_scenes(seed):
 @pytest.mark.parametrize("planner", ["ompl-rrt", "ompl-est", "ompl-kpiece"])
 @pytest.mark.slow
 def test_ompl_planners_meet_the_contract(planner, tmp_path):
-    r = cli("plan", DEFAULT, "--planner", planner, "--time", 3, "--seed", 1, "--out", tmp_path / "p.json")
+    # a process of its own: OMPL's random generator takes one seed per process
+    r = subprocess.run([*CLI, "plan", str(DEFAULT), "--planner", planner, "--time", "3", "--seed", "1",
+                        "--out", str(tmp_path / "p.json")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     plan = json.loads((tmp_path / "p.json").read_text())
     check_plan(plan, scene_mod.load(DEFAULT).to_dict())
@@ -174,9 +177,7 @@ def test_force_command_reads_a_plan(tmp_path):
 @pytest.mark.slow
 def test_plan_can_carry_its_search_tree(tmp_path):
     out = tmp_path / "tree.json"
-    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "plan", str(ROOT / "scenes/default.yaml"),
-                        "--time", "0.5", "--tree", "--out", str(out)], capture_output=True, text=True,
-                       timeout=120)
+    r = cli("plan", DEFAULT, "--time", "0.5", "--tree", "--out", out)
     assert r.returncode == 0, r.stderr
     plan = json.loads(out.read_text())
     edges = np.array(plan["tree"])

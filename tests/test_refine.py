@@ -7,9 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 
+import clirun
 import numpy as np
 import pytest
 from plancheck import check_plan, rk4_centreline
@@ -26,8 +25,6 @@ from needle_ompl.problem import NeedleProblem
 from needle_ompl.scene import Needle, Scene
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 from needle_ompl.world.obstacles import Sphere
-
-CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
 
 def ode_bottleneck(kappa: np.ndarray, length: np.ndarray, params) -> float:
@@ -241,7 +238,7 @@ def test_refinement_keeps_clear_of_a_sphere_it_grazes():
 
 
 def cli(*args):
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
+    return clirun.run(*args)
 
 
 @pytest.mark.slow

@@ -3,10 +3,9 @@ analytic spheres, plans in a segmentation, bad inputs, the tissue lookup."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
+import clirun
 import nibabel as nib
 import numpy as np
 import pytest
@@ -195,11 +194,10 @@ def test_cli_from_segmentation_writes_a_plannable_scene(images, tmp_path):
     out = tmp_path / "cli.yaml"
 
     def cli(insertion, *extra):
-        return subprocess.run(
-            [sys.executable, "-m", "needle_ompl.cli", "scene", "from-segmentation", str(images["lps"]),
-             "--obstacle-labels", "1,2,3", "--tissue-labels", "4:0.2:40",
-             "--insertion", ",".join(map(str, insertion)), "--target", ",".join(map(str, TARGET)),
-             "--target-direction", "0,0,1", "--out", str(out), *extra], capture_output=True, text=True)
+        return clirun.run("scene", "from-segmentation", images["lps"], "--obstacle-labels", "1,2,3",
+                          "--tissue-labels", "4:0.2:40", "--insertion", ",".join(map(str, insertion)),
+                          "--target", ",".join(map(str, TARGET)), "--target-direction", "0,0,1",
+                          "--out", out, *extra)
 
     r = cli(INSERTION)
     assert r.returncode == 0, r.stderr

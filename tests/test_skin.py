@@ -7,9 +7,9 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
+import clirun
 import nibabel as nib
 import numpy as np
 import pytest
@@ -20,7 +20,6 @@ from needle_ompl import scene as scene_mod
 from needle_ompl.anatomy.body import depth_field
 from needle_ompl.anatomy.distance_field import DistanceFieldWorld
 
-CLI = [sys.executable, "-m", "needle_ompl.cli"]
 SPACING = np.array([1.5, 1.5, 2.5])
 SHAPE = (120, 100, 64)
 ORIGIN = np.array([-90.0, -75.0, -80.0])
@@ -29,7 +28,7 @@ MAX_ANGLE = 0.35
 
 
 def cli(*argv, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, *map(str, argv)], capture_output=True, text=True, cwd=cwd)
+    return clirun.run(*argv, cwd=cwd)
 
 
 def affine() -> np.ndarray:

@@ -7,9 +7,8 @@ sphere distances); plans with tests/plancheck.py (RK4 centreline, entry cone, ar
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
+import clirun
 import numpy as np
 import pytest
 import yaml
@@ -21,7 +20,6 @@ from needle_ompl.geometry import arc_points
 from needle_ompl.scenes.random_spheres import SphereProtocol, random_spheres_scene
 from needle_ompl.studies.experiments import Study, run_study
 
-CLI = [sys.executable, "-m", "needle_ompl.cli"]
 VARIANTS = [SphereProtocol(), SphereProtocol(insertion_cone=0.2), SphereProtocol(target_direction="free"),
             SphereProtocol(trivial="line"), SphereProtocol(width=60.0), SphereProtocol(depth=80.0)]
 
@@ -94,9 +92,8 @@ def test_a_free_arrival_lowers_the_force_the_fixed_pose_needs():
 @pytest.mark.slow
 def test_scene_command_writes_the_protocol_and_rejects_bad_choices(tmp_path):
     out = tmp_path / "s.yaml"
-    r = subprocess.run([*CLI, "scene", "random-spheres", "--seed", "4", "--insertion-cone", "0.2",
-                        "--target-direction", "free", "--trivial", "line", "--out", str(out)],
-                       capture_output=True, text=True)
+    r = clirun.run("scene", "random-spheres", "--seed", "4", "--insertion-cone", "0.2",
+                   "--target-direction", "free", "--trivial", "line", "--out", out)
     assert r.returncode == 0, r.stderr
     obj = yaml.safe_load(out.read_text())
     assert obj["insertion"]["direction"] == [0.0, 0.0, 1.0] and obj["insertion"]["max_angle"] == 0.2
@@ -104,8 +101,7 @@ def test_scene_command_writes_the_protocol_and_rejects_bad_choices(tmp_path):
     assert obj["target"]["position"] == pytest.approx([0.0, 0.0, 118.0])
     for bad, flag in ((["--width", "30"], "--width"), (["--insertion-cone", "2"], "--insertion-cone"),
                       (["--depth", "nan"], "--depth")):
-        r = subprocess.run([*CLI, "scene", "random-spheres", "--seed", "4", *bad,
-                            "--out", str(tmp_path / "x.yaml")], capture_output=True, text=True)
+        r = clirun.run("scene", "random-spheres", "--seed", "4", *bad, "--out", tmp_path / "x.yaml")
         assert r.returncode == 2 and r.stdout == ""
         assert flag in r.stderr and len(r.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "x.yaml").exists()

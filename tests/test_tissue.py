@@ -5,10 +5,9 @@ tissue looked up at every point."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 import yaml
@@ -139,13 +138,11 @@ def test_force_command_reads_per_segment_tissue(layered_scene, tmp_path):
     body = plan_to_dict(result)
     out = tmp_path / "plan.json"
     out.write_text(json.dumps(body))
-    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "force", str(out), "--json"],
-                       capture_output=True, text=True, timeout=120)
+    r = clirun.run("force", out, "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["cost"] == pytest.approx(body["max_force"], rel=1e-12)
     # a path that names tissue on only some segments is rejected, naming the segment
     body["segments"][0].pop("f_c")
     out.write_text(json.dumps(body))
-    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "force", str(out)],
-                       capture_output=True, text=True, timeout=120)
+    r = clirun.run("force", out)
     assert r.returncode == 2 and "segments[0]" in r.stderr

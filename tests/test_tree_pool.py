@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
-import sys
 
+import clirun
 import numpy as np
 import pytest
 from plancheck import check_plan
@@ -17,8 +16,6 @@ from needle_ompl.driver.tree_pool import PlanSlot
 from needle_ompl.path import NeedlePath
 from needle_ompl.planners.bottleneck import RELAX, SLICE_ITERATIONS
 from needle_ompl.scenes.random_spheres import random_spheres_scene
-
-CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
 
 @pytest.mark.slow
@@ -130,7 +127,7 @@ def test_a_plan_slot_holds_the_cheapest_plan_across_a_fork():
 
 
 def cli(*args):
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
+    return clirun.run(*args)
 
 
 @pytest.mark.parametrize("args, word", [
