@@ -1,8 +1,10 @@
 """The suite on several cores (pytest-xdist, ``--dist loadgroup``: scripts/test.sh).
 
-A module-scoped fixture is built once per worker that runs a test using it: the tests of a
-module that use one of its module-scoped fixtures (a plan, a written scene, a browser) are one
-``xdist_group``, so one worker builds it, once; the module's other tests go to any worker.
+A module-scoped fixture is built once per worker that runs a test using it (a session-scoped
+one too): the tests of a module that use one of its module-scoped fixtures (a plan, a written
+scene, a browser) or of the suite's session-scoped ones (the docs site, the OpenIGTLink example
+programs) are one ``xdist_group``, so one worker builds it, once; the module's other tests go to
+any worker.
 xdist hands out the groups first (largest first), then the single tests in collection order:
 the single tests marked ``slow`` are moved to the front of that order, so that no long test
 starts last while the other worker sits idle.
@@ -22,10 +24,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _uses_a_module_fixture(item: pytest.Item) -> bool:
+    """Whether ``item`` uses a module-scoped fixture, or a session-scoped one of the suite's own
+    (pytest's, such as ``tmp_path_factory``, have no base id)."""
     info = getattr(item, "_fixtureinfo", None)
     if info is None:
         return False
-    return any(d.scope == "module" for defs in info.name2fixturedefs.values() for d in defs)
+    return any(d.scope == "module" or (d.scope == "session" and d.baseid)
+               for defs in info.name2fixturedefs.values() for d in defs)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 from jobfiles import wait_for_lines
@@ -285,8 +286,7 @@ SIM = ["simulate", "spheres", "--envs", "1", "--time", "0.5", "--kappa-sd", "0.1
 @pytest.mark.slow
 def test_cli_records_summary_and_viewer(tmp_path):
     out = tmp_path / "sim"
-    res = subprocess.run([*CLI, *SIM, "--runs", "3", "--workers", "1", "--out", str(out)],
-                         capture_output=True, text=True, timeout=300)
+    res = clirun.run(*SIM, "--runs", "3", "--workers", "1", "--out", out)
     assert res.returncode == 0, res.stderr
     recs = _records(out)
     assert sorted(r["run"] for r in recs) == [0, 1, 2]
@@ -305,12 +305,10 @@ def test_cli_records_summary_and_viewer(tmp_path):
     assert summary["target_error"]["median"] == pytest.approx(np.median([r["target_error"] for r in recs]))
     assert (out / "paths.png").stat().st_size > 10_000
     html = tmp_path / "view.html"
-    res = subprocess.run([*CLI, "view", "--simulation", str(out), "--run", "1", "--html", str(html)],
-                         capture_output=True, text=True, timeout=120)
+    res = clirun.run("view", "--simulation", out, "--run", "1", "--html", html)
     assert res.returncode == 0, res.stderr
     assert "executed run 1" in html.read_text()
-    res = subprocess.run([*CLI, "view", "--simulation", str(out), "--run", "9", "--html", str(html)],
-                         capture_output=True, text=True, timeout=120)
+    res = clirun.run("view", "--simulation", out, "--run", "9", "--html", html)
     assert res.returncode == 2 and "no finished run 9" in res.stderr
 
 
@@ -326,11 +324,9 @@ def test_killed_simulation_resumes_without_loss_or_duplicates(tmp_path):
     assert 2 <= len(before.splitlines()) < 8
     with open(out / "results.jsonl", "ab") as fh:  # killed while writing a line
         fh.write(b'{"format": "needle-ompl/simulation-run", "sce')
-    again = subprocess.run([*CLI, *SIM, "--runs", "8", "--workers", "1", "--out", str(out)],
-                           capture_output=True, text=True, timeout=60)
+    again = clirun.run(*SIM, "--runs", "8", "--workers", "1", "--out", out)
     assert again.returncode == 2 and "--resume" in again.stderr
-    res = subprocess.run([*CLI, *SIM, "--runs", "8", "--workers", "2", "--out", str(out), "--resume"],
-                         capture_output=True, text=True, timeout=600)
+    res = clirun.run(*SIM, "--runs", "8", "--workers", "2", "--out", out, "--resume")
     assert res.returncode == 0, res.stderr
     assert (out / "results.jsonl").read_bytes().startswith(before)
     runs = [r["run"] for r in _records(out)]
@@ -347,14 +343,14 @@ def test_killed_simulation_resumes_without_loss_or_duplicates(tmp_path):
 @pytest.mark.slow
 def test_bad_options_exit_2_with_one_line_and_write_nothing(tmp_path, extra, flag):
     out = tmp_path / "sim"
-    res = subprocess.run([*CLI, *SIM, *extra, "--out", str(out)], capture_output=True, text=True, timeout=60)
+    res = clirun.run(*SIM, *extra, "--out", out)
     assert res.returncode == 2
     assert flag in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not out.exists()
 
 
 def test_missing_scene_file_is_refused(tmp_path):
-    res = subprocess.run([*CLI, "simulate", str(tmp_path / "none.yaml"), "--runs", "1", "--time", "1",
-                          "--out", str(tmp_path / "sim")], capture_output=True, text=True, timeout=60)
+    res = clirun.run("simulate", tmp_path / "none.yaml", "--runs", "1", "--time", "1",
+                     "--out", tmp_path / "sim")
     assert res.returncode == 2 and "scene file not found" in res.stderr
     assert not (tmp_path / "sim").exists()

@@ -73,8 +73,39 @@ def segmentation() -> None:
     _problem(SEGMENTATION).warm()
 
 
+def voxels() -> None:
+    """The voxel kernels in every array layout the commands hand them: the ball-against-voxels
+    check (:func:`needle_ompl.anatomy.ball_voxels.balls_clear`) on label data in C or Fortran
+    order (NIfTI's), writable or read-only (memory-mapped from the field cache) or a strided
+    view; a field's largest differences on a written and a read-only grid; the body's hole
+    filling and the skin's ray exit (:func:`needle_ompl.anatomy.body.depth_field`)."""
+    import numpy as np
+
+    from ..anatomy.ball_voxels import balls_clear
+    from ..anatomy.body import depth_field, fill_axial
+    from ..anatomy.distance_field import max_differences
+
+    def read_only(a: np.ndarray) -> np.ndarray:
+        a = a.copy(order="K")
+        a.flags.writeable = False
+        return a
+
+    labels = np.zeros((4, 4, 4), np.uint8)
+    labels[1:3, 1:3, 1:3] = 1
+    fortran = np.asfortranarray(labels)
+    strided = np.zeros((4, 4, 8), np.uint8)[:, :, ::2]
+    for data in (labels, read_only(labels), fortran, read_only(fortran), strided):
+        balls_clear(data, np.eye(4), np.array([1]), np.zeros((1, 3)), 1.0)
+    grid = labels.astype(np.float32)
+    for field in (grid, read_only(grid)):
+        max_differences(field)
+    fill_axial(labels.astype(bool), np.eye(4))
+    depth_field(labels.astype(bool), np.eye(4), "warm").ray_exit(np.full(3, 1.5), np.array([0.0, 0.0, 1.0]),
+                                                                 10.0)
+
+
 JOBS = {"refinement": refinement, "closed-loop": closed_loop, "segmentation": segmentation,
-        "search": search}
+        "search": search, "voxels": voxels}
 """Name -> job, the longest first (they are handed out in this order; the closed loop plans,
 so the search's kernels are mostly cached by the time their own job runs)."""
 
