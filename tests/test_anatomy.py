@@ -132,7 +132,6 @@ def test_overlapping_layers_are_all_honoured(inputs, tmp_path):
     assert art.segmentation.structures[1].colour == pytest.approx((0.1, 0.2, 0.8))
 
 
-@pytest.mark.slow
 def test_names_from_a_slicer_colour_table(inputs, tmp_path):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", inputs["labels"], "--label-names", inputs["ctbl"],
@@ -183,7 +182,6 @@ def test_cropped_field_equals_the_full_field_and_plans_stay_inside(inputs, tmp_p
     assert analytic(pts).min() >= scene.needle.tube_radius - SPACING.max() / 2
 
 
-@pytest.mark.slow
 def test_field_cache_is_reused_and_rebuilt_when_the_image_changes(inputs, tmp_path):
     image = tmp_path / "labels.nii.gz"
     image.write_bytes(inputs["labels"].read_bytes())
@@ -233,7 +231,6 @@ def test_unwritable_cache_folder_keeps_the_field_in_memory(inputs, tmp_path):
 
 
 @pytest.mark.parametrize("option", ["--insertion", "--target", "--target-direction", "--insertion-normal"])
-@pytest.mark.slow
 def test_negative_values_parse_in_every_vector_option(inputs, tmp_path, option):
     out = tmp_path / "s.yaml"
     values = {"--insertion": "-0.0,-0.5,-26", "--target": "2,-6,34", "--target-direction": "-0.01,-0.01,1",
@@ -261,7 +258,6 @@ def one_line_error(r: subprocess.CompletedProcess, *words: str) -> None:
         assert w in lines[0], lines[0]
 
 
-@pytest.mark.slow
 def test_bad_inputs_exit_2_with_one_line_and_write_nothing(inputs, tmp_path):
     out = tmp_path / "s.yaml"
     base = ["--target", "2,-6,34", "--insertion", "0,0,-26", "--max-length", "90", "--out", out]

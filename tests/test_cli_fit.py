@@ -44,7 +44,6 @@ def test_bench_data_says_synthetic(bench, capsys, tmp_path):
 
 
 @pytest.mark.parametrize(("method", "model"), [("force", "double"), ("shear", "single")])
-@pytest.mark.slow
 def test_fit_json_contract(bench, tmp_path, method, model):
     out, _ = bench
     pfile = tmp_path / "p.json"

@@ -64,7 +64,6 @@ BAD = [
 
 
 @pytest.mark.parametrize("content,field", BAD)
-@pytest.mark.slow
 def test_bad_path_files(tmp_path, content, field):
     r = run(write(tmp_path / "bad.json", content))
     assert r.returncode != 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -33,11 +34,19 @@ def _study(folder: Path, *args: str) -> subprocess.CompletedProcess:
     return clirun.run("experiment", *args, "--out", folder)
 
 
-@pytest.mark.slow
-def test_study_summary_matches_an_independent_recount(tmp_path):
-    out = tmp_path / "study"
+@pytest.fixture(scope="module")
+def spheres_study(tmp_path_factory) -> Path:
+    """A finished study of three sphere scenes, 0.5 s per run, on two workers."""
+    out = tmp_path_factory.mktemp("study") / "study"
     res = _study(out, "spheres", "--envs", "3", "--time", "0.5", "--workers", "2")
     assert res.returncode == 0, res.stderr
+    return out
+
+
+@pytest.mark.slow
+def test_study_summary_matches_an_independent_recount(spheres_study, tmp_path):
+    out = tmp_path / "study"
+    shutil.copytree(spheres_study, out)  # the report below rewrites the summary
     recs = _records(out)
     assert sorted((r["scene"], r["objective"]) for r in recs) == [(i, o) for i in range(3)
                                                                   for o in ("force", "length")]
@@ -150,11 +159,13 @@ def test_bad_study_options_fail_in_one_line(tmp_path, args, field):
 
 
 @pytest.mark.slow
-def test_resume_refuses_a_different_study(tmp_path):
+def test_resume_refuses_a_different_study(spheres_study, tmp_path):
     out = tmp_path / "s"
-    assert _study(out, "spheres", "--envs", "1", "--time", "0.2", "--workers", "1").returncode == 0
-    res = _study(out, "spheres", "--envs", "1", "--time", "0.3", "--workers", "1", "--resume")
+    shutil.copytree(spheres_study, out)
+    before = (out / RESULTS).read_bytes()
+    res = _study(out, "spheres", "--envs", "3", "--time", "0.3", "--workers", "1", "--resume")
     assert res.returncode == 2 and "time" in res.stderr
+    assert (out / RESULTS).read_bytes() == before
 
 
 def _rec(scene, objective, trace):

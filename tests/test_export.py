@@ -359,7 +359,6 @@ def test_stl_model(hand_file, tmp_path, system):
     check_tube(mesh, np.array(plan["points"]), 0.4, system)
 
 
-@pytest.mark.slow
 def test_both_files_at_once(hand_file, tmp_path):
     r = run(hand_file, "--slicer", tmp_path / "a.mrk.json", "--slicer-model", tmp_path / "a.STL")
     assert r.returncode == 0, r.stderr
@@ -418,7 +417,6 @@ def assert_refused(r, *names):
 
 
 @pytest.mark.parametrize("content,field", BAD_PLANS)
-@pytest.mark.slow
 def test_bad_plans(tmp_path, content, field):
     bad = tmp_path / "bad.json"
     text = content if isinstance(content, str) else json.dumps(content)
@@ -436,7 +434,6 @@ def test_missing_plan_file(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.slow
 def test_model_needs_the_needle_diameter(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(broken(lambda p: p.pop("needle"))))
@@ -458,7 +455,6 @@ def test_model_needs_the_needle_diameter(tmp_path):
     (["--slicer", "{out}/.mrk.json"], [".mrk.json", "--slicer"]),
     ([], ["--slicer", "--slicer-model"]),
 ])
-@pytest.mark.slow
 def test_bad_options(hand_file, tmp_path, args, names):
     out = tmp_path / "out"
     out.mkdir()
@@ -475,7 +471,6 @@ def test_refuses_to_overwrite_the_plan(tmp_path):
     assert plan.read_text() == before
 
 
-@pytest.mark.slow
 def test_zero_length_segment_gives_one_tube_ring(tmp_path):
     p = NeedlePath([0.01, 0.0, 0.015], [0.0, 0.0, 1.0], [20.0, 0.0, 15.0])
     plan = hand_plan()
@@ -500,7 +495,6 @@ def test_tube_refuses_a_right_angle():
         tube_mesh(corner, 0.1)
 
 
-@pytest.mark.slow
 def test_missing_output_folders_are_created(hand_file, tmp_path):
     a, b = tmp_path / "new" / "a" / "x.mrk.json", tmp_path / "new" / "b" / "x.stl"
     r = run(hand_file, "--slicer", a, "--slicer-model", b)
@@ -513,7 +507,6 @@ def test_missing_output_folders_are_created(hand_file, tmp_path):
 
 
 @pytest.mark.parametrize("system", ["RAS", "LPS"])
-@pytest.mark.slow
 def test_exported_points_read_back_to_the_same_ras_points(real_plan, tmp_path, system):
     pts = np.array(json.loads(real_plan.read_text())["points"])
     out = tmp_path / "plan.mrk.json"
@@ -527,7 +520,6 @@ def test_exported_points_read_back_to_the_same_ras_points(real_plan, tmp_path, s
 
 
 @pytest.mark.parametrize("system", ["RAS", "LPS"])
-@pytest.mark.slow
 def test_one_plan_is_written_as_before(real_plan, tmp_path, system):
     out = tmp_path / "one.mrk.json"
     assert run(real_plan, "--slicer", out, "--coordinate-system", system).returncode == 0

@@ -109,7 +109,6 @@ def blocked_scene(tmp_path):
     return path
 
 
-@pytest.mark.slow
 def test_unsolved_run_writes_unsolved_plan_and_distinct_exit(tmp_path):
     r = cli("plan", blocked_scene(tmp_path), "--time", 0.5, "--out", tmp_path / "p.json")
     assert r.returncode == 3
@@ -144,7 +143,6 @@ def _scene_with(tmp_path, **changes):
     ({"force_model": "nonsense"}, "force_model"),
     ({"needle.max_length": 50.0}, "needle.max_length"),
 ])
-@pytest.mark.slow
 def test_invalid_scenes_are_rejected_with_one_line(tmp_path, changes, field):
     r = cli("plan", _scene_with(tmp_path, **changes), "--time", 0.2, "--out", tmp_path / "p.json")
     assert r.returncode == 2
@@ -154,7 +152,6 @@ def test_invalid_scenes_are_rejected_with_one_line(tmp_path, changes, field):
     assert not (tmp_path / "p.json").exists()
 
 
-@pytest.mark.slow
 def test_missing_and_malformed_scene_files(tmp_path):
     r = cli("plan", tmp_path / "none.yaml")
     assert r.returncode == 2 and "none.yaml" in r.stderr and r.stdout == ""
@@ -163,7 +160,6 @@ def test_missing_and_malformed_scene_files(tmp_path):
     assert r.returncode == 2 and "m.yaml" in r.stderr
 
 
-@pytest.mark.slow
 def test_force_command_reads_a_plan(tmp_path):
     out = tmp_path / "p.json"
     assert cli("plan", DEFAULT, "--time", 0.5, "--out", out).returncode == 0
@@ -174,7 +170,6 @@ def test_force_command_reads_a_plan(tmp_path):
     assert np.isfinite(plan["insertion_force"])
 
 
-@pytest.mark.slow
 def test_plan_can_carry_its_search_tree(tmp_path):
     out = tmp_path / "tree.json"
     r = cli("plan", DEFAULT, "--time", "0.5", "--tree", "--out", out)

@@ -247,7 +247,9 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     scene_file = tmp_path / "s.json"
     scene_file.write_text(json.dumps(scene.to_dict()))
     raw = tmp_path / "raw.json"
-    r = cli("plan", scene_file, "--iterations", 10_000, "--no-refine", "--out", raw)  # the same raw plan
+    # the same raw plan on any machine; 20,000 iterations find one (the search's third) that
+    # converges in half the rounds of the first
+    r = cli("plan", scene_file, "--iterations", 20_000, "--no-refine", "--out", raw)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "sub" / "refined.json"
     r = cli("refine", raw, "--time", 2, "--out", out)  # refine has no budget but seconds: room for a round
@@ -271,7 +273,6 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     check_plan(converged[0], scene.to_dict())
 
 
-@pytest.mark.slow
 def test_refine_command_rejects_bad_input(tmp_path):
     scene = random_spheres_scene(1007)
     scene_file = tmp_path / "s.json"

@@ -174,7 +174,6 @@ def test_the_depth_field_is_positive_inside_and_zero_on_the_voxel_faces():
     assert abs(depth.clearance(np.array([[14.5, 9.5, 9.5]]))[0]) < 0.05
 
 
-@pytest.mark.slow
 def test_the_target_direction_is_free_by_default(folder, tmp_path):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
@@ -231,7 +230,6 @@ def test_the_phantom_plans_from_the_skin(tmp_path):
     (["--entry-max-angle", "2"], ["--entry-max-angle"]),
     (["--entry-structure", "skin"], ["--entry-structure", "skin"]),
 ])
-@pytest.mark.slow
 def test_bad_skin_options_exit_2_with_one_line_and_write_nothing(folder, tmp_path, extra, words):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target",
@@ -242,7 +240,6 @@ def test_bad_skin_options_exit_2_with_one_line_and_write_nothing(folder, tmp_pat
     assert not out.exists()
 
 
-@pytest.mark.slow
 def test_a_target_outside_the_body_is_refused(folder, tmp_path):
     out = tmp_path / "s.yaml"
     r = cli("scene", "from-segmentation", folder, "--obstacle-labels", "aorta", "--target", "0,-70,0",
@@ -250,7 +247,6 @@ def test_a_target_outside_the_body_is_refused(folder, tmp_path):
     assert r.returncode == 2 and "outside the body" in r.stderr and not out.exists()
 
 
-@pytest.mark.slow
 def test_alternatives_need_a_skin_scene(tmp_path):
     default = Path(__file__).resolve().parents[1] / "scenes" / "default.yaml"
     r = cli("plan", default, "--time", "0.2", "--alternatives", "2", "--out", tmp_path / "p.json")

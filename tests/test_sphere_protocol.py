@@ -89,7 +89,6 @@ def test_a_free_arrival_lowers_the_force_the_fixed_pose_needs():
     assert cost["free"] < cost["fixed"]  # any plan of the fixed pose is admissible for the free one
 
 
-@pytest.mark.slow
 def test_scene_command_writes_the_protocol_and_rejects_bad_choices(tmp_path):
     out = tmp_path / "s.yaml"
     r = clirun.run("scene", "random-spheres", "--seed", "4", "--insertion-cone", "0.2",

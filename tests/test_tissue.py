@@ -131,7 +131,6 @@ def test_plan_cost_uses_the_tissue_it_crosses(layered_scene, planner):
     assert result.trace[-1].max_force == pytest.approx(body["max_force"], rel=1e-9)
 
 
-@pytest.mark.slow
 def test_force_command_reads_per_segment_tissue(layered_scene, tmp_path):
     scene = scene_mod.load(layered_scene)
     result = plan(scene, "force", "rgrrt", 1.0, seed=1)

@@ -136,7 +136,6 @@ def cli(*args):
     (("--iterations", "0"), "--iterations"),
     (("--iterations", "100", "--planner", "ompl-est"), "--iterations"),
 ])
-@pytest.mark.slow
 def test_bad_thread_and_iteration_options(tmp_path, args, word):
     scene = tmp_path / "s.json"
     import json
