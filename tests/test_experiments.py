@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 from jobfiles import wait_for_lines
@@ -28,16 +30,23 @@ def _records(folder: Path) -> list[dict]:
     return [json.loads(line) for line in (folder / RESULTS).read_text().splitlines()]
 
 
-def _study(folder: Path, *args: str, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, "experiment", *args, "--out", str(folder)], capture_output=True,
-                          text=True, timeout=kw.get("timeout", 300))
+def _study(folder: Path, *args: str) -> subprocess.CompletedProcess:
+    return clirun.run("experiment", *args, "--out", folder)
+
+
+@pytest.fixture(scope="module")
+def spheres_study(tmp_path_factory) -> Path:
+    """A finished study of three sphere scenes, 0.5 s per run, on two workers."""
+    out = tmp_path_factory.mktemp("study") / "study"
+    res = _study(out, "spheres", "--envs", "3", "--time", "0.5", "--workers", "2")
+    assert res.returncode == 0, res.stderr
+    return out
 
 
 @pytest.mark.slow
-def test_study_summary_matches_an_independent_recount(tmp_path):
+def test_study_summary_matches_an_independent_recount(spheres_study, tmp_path):
     out = tmp_path / "study"
-    res = _study(out, "spheres", "--envs", "3", "--time", "0.5", "--workers", "2")
-    assert res.returncode == 0, res.stderr
+    shutil.copytree(spheres_study, out)  # the report below rewrites the summary
     recs = _records(out)
     assert sorted((r["scene"], r["objective"]) for r in recs) == [(i, o) for i in range(3)
                                                                   for o in ("force", "length")]
@@ -77,8 +86,7 @@ def test_study_summary_matches_an_independent_recount(tmp_path):
         assert (out / "example.png").stat().st_size > 10_000
     # the report regenerates the same summary from the results alone
     (out / "summary.json").unlink()
-    rep = subprocess.run([*CLI, "experiment", "report", str(out)], capture_output=True, text=True,
-                         timeout=120)
+    rep = clirun.run("experiment", "report", out)
     assert rep.returncode == 0, rep.stderr
     assert json.loads((out / "summary.json").read_text())["force_ratio"] == summary["force_ratio"]
 
@@ -151,11 +159,13 @@ def test_bad_study_options_fail_in_one_line(tmp_path, args, field):
 
 
 @pytest.mark.slow
-def test_resume_refuses_a_different_study(tmp_path):
+def test_resume_refuses_a_different_study(spheres_study, tmp_path):
     out = tmp_path / "s"
-    assert _study(out, "spheres", "--envs", "1", "--time", "0.2", "--workers", "1").returncode == 0
-    res = _study(out, "spheres", "--envs", "1", "--time", "0.3", "--workers", "1", "--resume")
+    shutil.copytree(spheres_study, out)
+    before = (out / RESULTS).read_bytes()
+    res = _study(out, "spheres", "--envs", "3", "--time", "0.3", "--workers", "1", "--resume")
     assert res.returncode == 2 and "time" in res.stderr
+    assert (out / RESULTS).read_bytes() == before
 
 
 def _rec(scene, objective, trace):

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import clirun
 import numpy as np
 import pytest
 import yaml
@@ -21,8 +22,8 @@ DEFAULT = ROOT / "scenes" / "default.yaml"
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
 
-def cli(*args, **kw):
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, **kw)
+def cli(*args):
+    return clirun.run(*args)
 
 
 def plan_dict(scene, objective="force", seed=3, iterations=20_000):
@@ -58,7 +59,9 @@ def test_random_sphere_scenes(seed):
 @pytest.mark.parametrize("planner", ["ompl-rrt", "ompl-est", "ompl-kpiece"])
 @pytest.mark.slow
 def test_ompl_planners_meet_the_contract(planner, tmp_path):
-    r = cli("plan", DEFAULT, "--planner", planner, "--time", 3, "--seed", 1, "--out", tmp_path / "p.json")
+    # a process of its own: OMPL's random generator takes one seed per process
+    r = subprocess.run([*CLI, "plan", str(DEFAULT), "--planner", planner, "--time", "3", "--seed", "1",
+                        "--out", str(tmp_path / "p.json")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     plan = json.loads((tmp_path / "p.json").read_text())
     check_plan(plan, scene_mod.load(DEFAULT).to_dict())
@@ -106,7 +109,6 @@ def blocked_scene(tmp_path):
     return path
 
 
-@pytest.mark.slow
 def test_unsolved_run_writes_unsolved_plan_and_distinct_exit(tmp_path):
     r = cli("plan", blocked_scene(tmp_path), "--time", 0.5, "--out", tmp_path / "p.json")
     assert r.returncode == 3
@@ -141,7 +143,6 @@ def _scene_with(tmp_path, **changes):
     ({"force_model": "nonsense"}, "force_model"),
     ({"needle.max_length": 50.0}, "needle.max_length"),
 ])
-@pytest.mark.slow
 def test_invalid_scenes_are_rejected_with_one_line(tmp_path, changes, field):
     r = cli("plan", _scene_with(tmp_path, **changes), "--time", 0.2, "--out", tmp_path / "p.json")
     assert r.returncode == 2
@@ -151,7 +152,6 @@ def test_invalid_scenes_are_rejected_with_one_line(tmp_path, changes, field):
     assert not (tmp_path / "p.json").exists()
 
 
-@pytest.mark.slow
 def test_missing_and_malformed_scene_files(tmp_path):
     r = cli("plan", tmp_path / "none.yaml")
     assert r.returncode == 2 and "none.yaml" in r.stderr and r.stdout == ""
@@ -160,7 +160,6 @@ def test_missing_and_malformed_scene_files(tmp_path):
     assert r.returncode == 2 and "m.yaml" in r.stderr
 
 
-@pytest.mark.slow
 def test_force_command_reads_a_plan(tmp_path):
     out = tmp_path / "p.json"
     assert cli("plan", DEFAULT, "--time", 0.5, "--out", out).returncode == 0
@@ -171,12 +170,9 @@ def test_force_command_reads_a_plan(tmp_path):
     assert np.isfinite(plan["insertion_force"])
 
 
-@pytest.mark.slow
 def test_plan_can_carry_its_search_tree(tmp_path):
     out = tmp_path / "tree.json"
-    r = subprocess.run([sys.executable, "-m", "needle_ompl.cli", "plan", str(ROOT / "scenes/default.yaml"),
-                        "--time", "0.5", "--tree", "--out", str(out)], capture_output=True, text=True,
-                       timeout=120)
+    r = cli("plan", DEFAULT, "--time", "0.5", "--tree", "--out", out)
     assert r.returncode == 0, r.stderr
     plan = json.loads(out.read_text())
     edges = np.array(plan["tree"])

@@ -7,9 +7,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 
+import clirun
 import numpy as np
 import pytest
 from plancheck import check_plan, rk4_centreline
@@ -26,8 +25,6 @@ from needle_ompl.problem import NeedleProblem
 from needle_ompl.scene import Needle, Scene
 from needle_ompl.scenes.random_spheres import random_spheres_scene
 from needle_ompl.world.obstacles import Sphere
-
-CLI = [sys.executable, "-m", "needle_ompl.cli"]
 
 
 def ode_bottleneck(kappa: np.ndarray, length: np.ndarray, params) -> float:
@@ -241,7 +238,7 @@ def test_refinement_keeps_clear_of_a_sphere_it_grazes():
 
 
 def cli(*args):
-    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True)
+    return clirun.run(*args)
 
 
 @pytest.mark.slow
@@ -250,7 +247,9 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     scene_file = tmp_path / "s.json"
     scene_file.write_text(json.dumps(scene.to_dict()))
     raw = tmp_path / "raw.json"
-    r = cli("plan", scene_file, "--iterations", 10_000, "--no-refine", "--out", raw)  # the same raw plan
+    # the same raw plan on any machine; 20,000 iterations find one (the search's third) that
+    # converges in half the rounds of the first
+    r = cli("plan", scene_file, "--iterations", 20_000, "--no-refine", "--out", raw)
     assert r.returncode == 0, r.stderr
     out = tmp_path / "sub" / "refined.json"
     r = cli("refine", raw, "--time", 2, "--out", out)  # refine has no budget but seconds: room for a round
@@ -274,7 +273,6 @@ def test_refine_command_writes_a_cheaper_valid_plan(tmp_path):
     check_plan(converged[0], scene.to_dict())
 
 
-@pytest.mark.slow
 def test_refine_command_rejects_bad_input(tmp_path):
     scene = random_spheres_scene(1007)
     scene_file = tmp_path / "s.json"
