@@ -47,7 +47,11 @@ SCENE = ROOT / "scenes" / "default.yaml"
 IMPORTS = ("import needle_ompl.cli, needle_ompl.commands.plan_cmd, importlib.util as u\n"
            "importlib = __import__('importlib')\n"
            "importlib.import_module('needle_ompl.driver.planning' if u.find_spec('needle_ompl.driver') "
-           "else 'needle_ompl.planning')")
+           "else 'needle_ompl.planning')\n"
+           "import os; os._exit(0)")
+"""What ``plan`` imports before its work, measured to the end of the imports: the process ends
+with ``os._exit``, as the CLI does after flushing its files (the interpreter's teardown of numba
+and LLVM, about 0.1 s, is no command's cost)."""
 
 
 def timed(args: list[str], env: dict[str, str], cwd: str) -> tuple[float, subprocess.CompletedProcess]:

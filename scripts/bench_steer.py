@@ -160,6 +160,56 @@ def live_run(
     }
 
 
+def free_run(plan: Path, seed: int, run: int, folder: Path) -> dict:
+    """steer (in this process) against a free-running ``virtual-needle`` process, as in two
+    terminals: the truth from the virtual needle's record."""
+    shutil.rmtree(folder, ignore_errors=True)
+    vn = subprocess.Popen(
+        [
+            CLI,
+            "virtual-needle",
+            str(plan),
+            "--listen",
+            "0",
+            *NOISE,
+            "--seed",
+            str(seed),
+            "--run",
+            str(run),
+            "--out",
+            str(folder / "truth"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    port = vn.stdout.readline().rsplit(":", 1)[1].strip()
+    args = build_parser("steer").parse_args(
+        [
+            "steer",
+            str(plan),
+            "--tracker",
+            f"127.0.0.1:{port}",
+            *NOISE,
+            "--seed",
+            str(seed),
+            "--run",
+            str(run),
+            "--out",
+            str(folder / "st"),
+        ]
+    )
+    out, _ = steer_from_args(args)
+    vn.wait(120)
+    truth = json.loads((folder / "truth" / "results.jsonl").read_text().splitlines()[0])
+    return {
+        "state": out.state,
+        "holds": out.holds,
+        "error": truth["target_error"],
+        "peak": truth["peak_force"],
+        "contact": truth["contact"],
+    }
+
+
 def simulated(plan: Path, seed: int, run: int) -> dict:
     _, _, problem, path = plan_and_problem(str(plan), "force")
     ex = simulate(problem, path, U, LOOP, seed_of(seed, 0, run))
@@ -262,20 +312,25 @@ def section_lockstep(plans: list[Path], runs: int, tmp: Path) -> dict:
 
 def section_free(plans: list[Path], runs: int, tmp: Path) -> dict:
     live, sim = {"error": [], "peak": []}, {"error": [], "peak": []}
-    plain, corrected = [], []
+    plain, corrected, holds = [], [], 0
     for plan in plans:
         seed = int(plan.stem.split("_")[1])
         for r in range(runs):
-            a = live_run(plan, seed, r, lockstep=False, folder=tmp / "free")
+            a = free_run(plan, seed, r, tmp / "free")
+            holds += a["holds"]
             b = simulated(plan, seed, r)
-            x, y = sense_times(tmp / "free")
+            x, y = sense_times(tmp / "free" / "st")
             plain += x
             corrected += y
             for k in live:
                 live[k].append(a[k])
                 sim[k].append(b[k])
-    out = {"runs": len(live["error"]), "sense_to_command": ms(plain),
-           "sense_to_command_corrected_minus_correction": ms(corrected)}
+    out = {
+        "runs": len(live["error"]),
+        "holds": holds,
+        "sense_to_command": ms(plain),
+        "sense_to_command_corrected_minus_correction": ms(corrected),
+    }
     for k in live:
         lv, sv = np.array(live[k]), np.array(sim[k])
         lo, hi = bootstrap_median_ci(sv)

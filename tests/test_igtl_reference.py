@@ -207,6 +207,7 @@ def test_our_client_reads_the_tracker_server_past_its_disconnect(programs):
     assert np.abs(R - expected_R).max() < 2e-6
 
 
+@pytest.mark.slow
 def test_the_tracker_server_drives_steer_and_nothing_advances(programs, tmp_path):
     """The reference TrackerServer's circling 'tracker' (50 mm around its origin) as the tip:
     every reading is rejected (a jump from the insertion point), steer holds, never commands an

@@ -69,6 +69,7 @@ def messages(folder: Path) -> list[dict]:
     return [json.loads(line) for line in (folder / "messages.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_lockstep_steer_equals_simulate_and_replays(plan_file, tmp_path):
     vn, port = start_virtual_needle(
         plan_file, "--lockstep", *NOISE, "--seed", "5", "--out", str(tmp_path / "vn")
@@ -144,6 +145,7 @@ def test_lockstep_steer_equals_simulate_and_replays(plan_file, tmp_path):
     assert html.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_a_tampered_record_does_not_replay(plan_file, tmp_path):
     vn, port = start_virtual_needle(plan_file, "--lockstep", *NOISE, "--seed", "2")
     subprocess.run(
@@ -179,6 +181,7 @@ def test_a_tampered_record_does_not_replay(plan_file, tmp_path):
     assert "differs" in replay.stdout
 
 
+@pytest.mark.slow
 def test_faults_hold_reject_and_reconnect_without_an_unsafe_command(plan_file, tmp_path):
     faults = [
         "--speed",
@@ -242,6 +245,7 @@ def test_faults_hold_reject_and_reconnect_without_an_unsafe_command(plan_file, t
     assert status[-1]["state"] == "done" and status[-1]["rejected"] >= 2
 
 
+@pytest.mark.slow
 def test_ctrl_c_holds_and_keeps_the_record(plan_file, tmp_path):
     vn, port = start_virtual_needle(plan_file, "--speed", "2")
     steer = subprocess.Popen(
@@ -326,6 +330,7 @@ def test_registration_reads_slicer_itk_and_json(tmp_path):
         read_registration(str(tmp_path / "scaled.json"))
 
 
+@pytest.mark.slow
 def test_a_moved_target_is_corrected_toward(plan_file):
     """The target moves 1.5 mm across the insertion at 60 mm: the controller (local correction,
     the simulated needle and sensor) ends near the new target, far from the old one; without
