@@ -25,13 +25,19 @@ START_SLACK = 2.0
 
 
 def rigid_problem(matrix: np.ndarray) -> str | None:
-    """Why a 4x4 is not a rigid transform, or None."""
-    if not np.all(np.isfinite(matrix)):
+    """Why a 4x4 is not a rigid transform, or None (in floats: a reading's check is on the path
+    from reading to command)."""
+    (a, b, c, x), (d, e, f, y), (g, h, i, z) = matrix[:3].tolist()
+    if not all(math.isfinite(v) for v in (a, b, c, d, e, f, g, h, i, x, y, z)):
         return "not finite"
-    R = matrix[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > RIGID_TOLERANCE:
-        return "rotation not orthonormal"
-    if abs(float(np.linalg.det(R)) - 1.0) > RIGID_TOLERANCE:
+    cols = ((a, d, g), (b, e, h), (c, f, i))
+    for j in range(3):
+        for k in range(j, 3):
+            dot = sum(p * q for p, q in zip(cols[j], cols[k], strict=True))
+            if abs(dot - (1.0 if j == k else 0.0)) > RIGID_TOLERANCE:
+                return "rotation not orthonormal"
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if abs(det - 1.0) > RIGID_TOLERANCE:
         return "rotation determinant not 1"
     return None
 

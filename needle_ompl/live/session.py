@@ -156,8 +156,8 @@ class Session:
         self.seq += 1
         self.holding = False
         msg = String(devices.COMMAND, NeedleCommand(self.seq, cmd.depth, cmd.phi, cmd.kappa).to_json())
+        now = time.monotonic()  # handed to the link (transport is measured from here)
         ok = self._send(self.robot, msg)
-        now = time.monotonic()
         self.record.event("command", seq=self.seq, step=cmd.seq, depth=cmd.depth, kappa=cmd.kappa,
                           phi=cmd.phi, sent=ok,
                           sense_to_command=None if reading_at is None else now - reading_at)
