@@ -8,7 +8,9 @@ of a child process's start (imports, numba's cache, OMPL's bindings) per command
 
 Warnings are printed to stderr under the filters a fresh interpreter starts with (pytest would
 otherwise record them, and a one-line error check would not see them). Per-process state is
-restored after the call: the working directory and the environment (the
+restored after the call: the working directory, the SIGINT and SIGTERM handlers (a job
+runner's quiet worker ignores SIGINT, and every child started afterwards would inherit that),
+and the environment (the
 CLI pins BLAS threads by environment variables before numpy loads, which in this process has
 loaded long before: see :func:`needle_ompl.planners.blas.pin_before_loading`). Commands whose
 test needs a process of its own stay subprocesses: a kill or Ctrl-C, a plugin on another
@@ -19,6 +21,7 @@ console script's exit itself.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -38,6 +41,7 @@ def run(*args: object, cwd: str | Path | None = None, env: dict[str, str] | None
     saved_fds = os.dup(1), os.dup(2)
     saved_streams = sys.stdout, sys.stderr
     saved_env, saved_cwd = dict(os.environ), os.getcwd()
+    saved_signals = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         os.dup2(out.fileno(), 1)
         os.dup2(err.fileno(), 2)
@@ -65,6 +69,8 @@ def run(*args: object, cwd: str | Path | None = None, env: dict[str, str] | None
             for name in set(os.environ) - set(saved_env):
                 del os.environ[name]
             os.environ.update(saved_env)
+            for sig, handler in saved_signals.items():
+                signal.signal(sig, handler)
         out.seek(0)
         err.seek(0)
         stdout, stderr = out.read().decode(), err.read().decode()

@@ -31,6 +31,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from needle_ompl.viz.browser import as_foreground_job
+
 EXAMPLES = Path("/usr/share/doc/openigtlink-examples/examples")
 HEADERS = Path("/usr/include/openigtlink")
 DRIVER = Path(__file__).with_name("igtl_driver.py")
@@ -221,7 +223,8 @@ def test_the_tracker_server_drives_steer_and_nothing_advances(programs, tmp_path
               f'timeout --preserve-status -s INT 6 "{sys.executable}" -m needle_ompl.cli steer "{plan}" '
               f'--tracker 127.0.0.1:18944 --tip-device Tracker --out "{out}"; echo "exit $?"; '
               'kill %1 2>/dev/null; true')
-    done = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, timeout=120,
+                          preexec_fn=as_foreground_job)  # Ctrl-C reaches steer even under a background job
     assert "Traceback" not in done.stderr, done.stderr
     assert done.stdout.strip().splitlines()[-1] == "exit 130", done.stdout + done.stderr
     log = [json.loads(line) for line in (out / "messages.jsonl").read_text().splitlines()]

@@ -20,6 +20,7 @@ import pytest
 
 from needle_ompl.errors import InputError
 from needle_ompl.live.registration import LPS, read_registration
+from needle_ompl.viz.browser import as_foreground_job
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "needle_ompl.cli"]
@@ -54,6 +55,7 @@ def start_virtual_needle(plan: Path, *args: str) -> tuple[subprocess.Popen, int]
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=as_foreground_job,
     )
     line = vn.stdout.readline()
     m = re.search(r"listening on [\d.]+:(\d+)", line)
@@ -253,6 +255,7 @@ def test_ctrl_c_holds_and_keeps_the_record(plan_file, tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=as_foreground_job,
     )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -443,6 +446,7 @@ def test_malformed_and_unknown_messages_are_skipped_and_counted(plan_file, tmp_p
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=as_foreground_job,
     )
     port = int(re.search(r":(\d+)", steer.stdout.readline()).group(1))
     bad_crc = bytearray(encode(Transform("NeedleTipToReference", np.eye(4), 1.0)))
