@@ -341,6 +341,8 @@ def section_free(plans: list[Path], runs: int, tmp: Path) -> dict:
             "sim_ci": [lo, hi],
             "live_ci": [llo, lhi],
             "within": bool(lo <= np.median(lv) <= hi and llo <= np.median(sv) <= lhi),
+            "live": lv.tolist(),
+            "sim": sv.tolist(),
         }
     return out
 
@@ -451,6 +453,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--free-scenes", type=int, default=5)
     ap.add_argument("--free-runs", type=int, default=4)
+    ap.add_argument("--free-offset", type=int, default=0, help="the free section's first scene (to split it)")
     ap.add_argument("--fault-scenes", type=int, default=5)
     ap.add_argument("--fault-runs", type=int, default=10)
     ap.add_argument("--long-minutes", type=float, default=10.0)
@@ -463,7 +466,7 @@ def main() -> None:
     only = set(args.only.split(","))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     tmp = Path(tempfile.mkdtemp(prefix="bench_steer_"))
-    plans = scenes(out, max(args.scenes, args.free_scenes, args.fault_scenes))
+    plans = scenes(out, max(args.scenes, args.free_offset + args.free_scenes, args.fault_scenes))
     if "transport" in only:
         matrices = bench_igtl.frames(2000, 0)
         decoded, _ = bench_igtl.bench_link(matrices, 0.002)
@@ -471,7 +474,9 @@ def main() -> None:
     if "lockstep" in only:
         results["lockstep"] = section_lockstep(plans[: args.scenes], args.runs, tmp)
     if "free" in only:
-        results["free"] = section_free(plans[: args.free_scenes], args.free_runs, tmp)
+        results["free"] = section_free(
+            plans[args.free_offset : args.free_offset + args.free_scenes], args.free_runs, tmp
+        )
     if "faults" in only:
         results["faults"] = section_faults(plans[: args.fault_scenes], args.fault_runs, tmp)
     if "long" in only:
