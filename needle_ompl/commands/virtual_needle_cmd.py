@@ -70,7 +70,7 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def _source(path: str):
-    """(scene file, scene, insertion pose, plan file) of a plan file. A scene alone is refused: the
+    """(scene file, problem, plan) of a plan file. A scene alone is refused: the
     robot holds the needle at the plan's insertion pose, whose roll is the frame of the bevel
     angles it is commanded in."""
     import json
@@ -87,7 +87,7 @@ def _source(path: str):
         raise InputError(path, "", "not a plan file: the virtual needle starts at a plan's insertion pose "
                          "(plan the scene first)")
     _, scene_file, problem, plan = plan_and_problem(path, "force")
-    return scene_file, problem.scene, (plan.start_position, plan.start_rotation), path
+    return scene_file, problem, plan
 
 
 def run(args: argparse.Namespace) -> int:
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     from .live_options import address
 
     _check(args)
-    scene_file, scene, (p0, R0), plan_file = _source(args.source)
+    scene_file, problem, plan = _source(args.source)
     seed = seed_of(args.seed, 0, args.run_index)
     faults = Faults(args.drop_after, args.drop_for, args.nan_rate, args.jump_at, args.jump,
                     args.disconnect_at, args.latency / 1000.0)
@@ -112,8 +112,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         link = connect(*address(args.connect, "--connect"))
     u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
-    vn = VirtualNeedle.at(scene, p0, R0, u, seed, link, rate=args.rate, speed=args.speed,
-                          lockstep=args.lockstep, faults=faults, tip_device=args.tip_device)
+    vn = VirtualNeedle.at(problem.scene, plan.start_position, plan.start_rotation, u, seed, link,
+                          rate=args.rate, speed=args.speed, lockstep=args.lockstep, faults=faults,
+                          tip_device=args.tip_device)
     needle = vn.needle
     t0 = time.perf_counter()
     final = None
@@ -125,28 +126,24 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.05)
         link.close()
         if args.out is not None:
-            _write_truth(Path(args.out), args, scene_file, plan_file, needle, seed, time.perf_counter() - t0)
+            _write_truth(Path(args.out), args, scene_file, problem, plan, needle, seed,
+                         time.perf_counter() - t0)
     print(f"virtual needle: {final or 'interrupted'} at depth {needle.depth:.2f} mm, "
           f"{vn.readings} readings sent")
     return 0 if final is not None else 130
 
 
-def _write_truth(out: Path, args, scene_file, plan_file, needle, seed: int, wall: float) -> None:
+def _write_truth(out: Path, args, scene_file: str, problem, plan, needle, seed: int, wall: float) -> None:
+    """The true executed run in the simulation results format (one scene, one run)."""
     from .. import force
     from ..live.record import Record
-    from ..problem import NeedleProblem
-    from ..scene import load
     from ..simulation.run import Execution
     from ..studies.simulations import Simulation, execution_record
 
-    problem = NeedleProblem(load(scene_file), "force")
     sim = Simulation(scene_file, 1, 0.0, 1, "force", args.seed, args.kappa_sd, args.kappa_noise, args.phi_sd,
-                     args.sensor_sd, plan=str(Path(plan_file).resolve()))
+                     args.sensor_sd, plan=str(Path(args.source).resolve()))
     ex = Execution(needle.path(), needle.factor, needle.kappa_max)
-    from .live_options import plan_and_problem
-
-    _, _, _, plan = plan_and_problem(plan_file, "force")
     planned = force.bottleneck_cost(plan.curvature, plan.length, problem.params, plan.tissue)
     rec = execution_record(sim, problem, 0, args.run_index, seed, planned, ex, wall)
     rec["live"] = "virtual needle"
-    Record(out).finish(sim, problem, plan_file, rec)
+    Record(out).finish(sim, problem, args.source, rec)

@@ -161,7 +161,6 @@ class Session:
         self.record.event("command", seq=self.seq, step=cmd.seq, depth=cmd.depth, kappa=cmd.kappa,
                           phi=cmd.phi, sent=ok,
                           sense_to_command=None if reading_at is None else now - reading_at)
-        self.sent_at = now
 
     def _send_hold(self, reason: str) -> None:
         self.seq += 1

@@ -94,17 +94,11 @@ def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
         for link in links:
             record.event("link", name=link.name, **link.stats().__dict__)
             link.close()
-        rec = execution_record(sim, problem, 0, args.run_index, seed, float(path_cost(problem, path)),
+        rec = execution_record(sim, problem, 0, args.run_index, seed, controller.plan_cost,
                                estimated_execution(controller), time.perf_counter() - t0)
         rec.update({"live": True, "state": controller_state(outcome)})
         record.finish(sim, problem, args.plan, rec)
     return outcome, out
-
-
-def path_cost(problem, path: NeedlePath) -> float:
-    from .. import force
-
-    return force.bottleneck_cost(path.curvature, path.length, problem.params, path.tissue)
 
 
 def controller_state(outcome: Outcome | None) -> dict[str, object]:

@@ -67,7 +67,6 @@ class VirtualNeedle:
         self.motion: tuple[Command, float, float, float] | None = None
         """(command, true curvature, length, start time) of the step under way."""
         self.holding = False
-        self.connects = 0
         self.drop_until: float | None = None
         self.jumped = self.disconnected = False
         self.final: str | None = None

@@ -243,10 +243,6 @@ class Controller:
         rooted at the scene's target, so it is searched only while the target is there)."""
         self.target = np.asarray(position, float).copy()
 
-    def predicted_tip(self, cmd: Command) -> tuple[np.ndarray, np.ndarray]:
-        """Where the estimate says ``cmd`` (the pending step) takes the tip."""
-        return arc_apply(self.pb, self.Rb, cmd.kappa * self.factor, cmd.phi, cmd.depth - self.depth)
-
     def observe(self, reading: Reading, *, fresh: bool = False) -> None:
         """The pending step was executed and the tip read: advance the belief, then replan when
         the replan depth is reached (``fresh``: now, after the readings were lost for a while)."""
