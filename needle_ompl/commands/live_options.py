@@ -4,7 +4,6 @@ noise and controller options are ``simulate``'s (:mod:`.noise_options`)."""
 from __future__ import annotations
 
 import argparse
-import math
 
 from ..errors import InputError
 
@@ -21,27 +20,6 @@ def add_seed_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seed: the run is run --run of 'simulate --seed K' (default 0)")
     parser.add_argument("--run", dest="run_index", type=int, default=0, metavar="R",
                         help="run index (default 0)")
-
-
-def loop_of(args: argparse.Namespace):
-    """(Loop, correction name) of the controller options (:mod:`.noise_options`), checked."""
-    from ..simulation.controller import Loop
-    from .noise_options import execution_from_args
-
-    ex = execution_from_args(args)
-    for flag, value in (("--replan-every", ex["replan_every"]), ("--replan-time", ex["replan_time"])):
-        if not (math.isfinite(value) and value > 0):
-            raise InputError(flag, "", f"must be a positive number, got {value}")
-    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local",
-                ex["estimator"])
-    return loop, ex["correction"]
-
-
-def check_noise(args: argparse.Namespace) -> None:
-    for name in ("kappa_sd", "kappa_noise", "phi_sd", "sensor_sd"):
-        v = getattr(args, name)
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError("--" + name.replace("_", "-"), "", f"must be a number >= 0, got {v}")
 
 
 def address(text: str, flag: str) -> tuple[str, int]:

@@ -10,9 +10,11 @@ An execution (:func:`execution_from_args`) is a dict with the fields of a risk b
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Mapping
 from typing import Any
 
+from ..errors import InputError
 from ..simulation import defaults
 
 NOISE_FLAGS = {"kappa_sd": "--kappa-sd", "kappa_noise": "--kappa-noise", "phi_sd": "--phi-sd",
@@ -73,6 +75,27 @@ def execution_from_args(args: argparse.Namespace) -> dict[str, Any]:
     return {**{name: getattr(args, name) for name in NOISE_FLAGS}, "loop": args.loop,
             "correction": args.correction, "replan_every": every, "replan_time": args.replan_time,
             "estimator": args.estimator}
+
+
+def check_noise(values: Mapping[str, Any]) -> None:
+    """One-line InputError naming the first noise option (of ``values``, e.g. ``vars(args)``) that
+    is not a number >= 0."""
+    for name, flag in NOISE_FLAGS.items():
+        v = values[name]
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(flag, "", f"must be a number >= 0, got {v}")
+
+
+def loop_of(execution: Mapping[str, Any]):
+    """The controller (:class:`needle_ompl.simulation.controller.Loop`) of an execution, its
+    replan interval and time checked to be positive."""
+    from ..simulation.controller import Loop
+
+    for flag, name in (("--replan-every", "replan_every"), ("--replan-time", "replan_time")):
+        if not (math.isfinite(execution[name]) and execution[name] > 0):
+            raise InputError(flag, "", f"must be a positive number, got {execution[name]}")
+    return Loop(execution["replan_every"], execution["replan_time"], execution["loop"] == "open",
+                execution["correction"] == "local", execution["estimator"])
 
 
 def describe(execution: Mapping[str, Any]) -> str:

@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
-from .noise_options import add_execution_arguments, execution_from_args
+from .noise_options import add_execution_arguments, execution_from_args, loop_of
 from .noise_options import describe as describe_execution
 
 
@@ -49,16 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args: argparse.Namespace, runs: int):
-    from ..simulation.controller import Loop
     from ..simulation.needle import Uncertainty
     from ..simulation.risk import RiskSpec
 
     ex = execution_from_args(args)
-    for flag, value in (("--replan-every", ex["replan_every"]), ("--replan-time", ex["replan_time"])):
-        if not (math.isfinite(value) and value > 0):
-            raise InputError(flag, "", f"must be a positive number, got {value}")
-    loop = Loop(ex["replan_every"], ex["replan_time"], ex["loop"] == "open", ex["correction"] == "local",
-                ex["estimator"])
+    loop = loop_of(ex)
     spec = RiskSpec(Uncertainty(ex["kappa_sd"], ex["kappa_noise"], ex["phi_sd"], ex["sensor_sd"]), loop,
                     runs, args.alpha, args.risk_seed)
     spec.check()

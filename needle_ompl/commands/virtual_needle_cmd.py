@@ -53,9 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    from .live_options import check_noise
+    from .noise_options import check_noise
 
-    check_noise(args)
+    check_noise(vars(args))
     if (args.listen is None) == (args.connect is None):
         raise InputError("--listen", "", "give --listen PORT or --connect HOST:PORT (one of them)")
     for flag, v, lo in (("--rate", args.rate, 0.0), ("--speed", args.speed, 0.0)):

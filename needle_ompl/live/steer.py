@@ -62,12 +62,14 @@ def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[
 
 
 def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
-    from ..commands.live_options import check_noise, loop_of, plan_and_problem
+    from ..commands.live_options import plan_and_problem
+    from ..commands.noise_options import check_noise, execution_from_args, loop_of
 
-    check_noise(args)
+    check_noise(vars(args))
     if not (args.tracking_timeout > 0 and args.target_tolerance > 0):
         raise InputError("--tracking-timeout", "", "the timeout and the tolerance must be positive")
-    loop, correction = loop_of(args)
+    execution = execution_from_args(args)
+    loop, correction = loop_of(execution), execution["correction"]
     _, scene_file, problem, path = plan_and_problem(args.plan, "force")
     registration = read_registration(args.registration)
     u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
