@@ -160,29 +160,23 @@ def live_run(
     }
 
 
+def virtual_needle_process(plan: Path, *options: str) -> tuple[subprocess.Popen, str]:
+    """A ``virtual-needle PLAN --listen 0`` process under the bench's noise, and its port."""
+    vn = subprocess.Popen(
+        [CLI, "virtual-needle", str(plan), "--listen", "0", *NOISE, *options],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    return vn, vn.stdout.readline().rsplit(":", 1)[1].strip()
+
+
 def free_run(plan: Path, seed: int, run: int, folder: Path) -> dict:
     """steer (in this process) against a free-running ``virtual-needle`` process, as in two
     terminals: the truth from the virtual needle's record."""
     shutil.rmtree(folder, ignore_errors=True)
-    vn = subprocess.Popen(
-        [
-            CLI,
-            "virtual-needle",
-            str(plan),
-            "--listen",
-            "0",
-            *NOISE,
-            "--seed",
-            str(seed),
-            "--run",
-            str(run),
-            "--out",
-            str(folder / "truth"),
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
+    vn, port = virtual_needle_process(
+        plan, "--seed", str(seed), "--run", str(run), "--out", str(folder / "truth")
     )
-    port = vn.stdout.readline().rsplit(":", 1)[1].strip()
     args = build_parser("steer").parse_args(
         [
             "steer",
@@ -390,23 +384,7 @@ def section_long(plan: Path, minutes: float, tmp: Path) -> dict:
     speed = length / (minutes * 60.0)
     folder = tmp / "long"
     shutil.rmtree(folder, ignore_errors=True)
-    vn = subprocess.Popen(
-        [
-            CLI,
-            "virtual-needle",
-            str(plan),
-            "--listen",
-            "0",
-            *NOISE,
-            "--speed",
-            f"{speed:.6g}",
-            "--rate",
-            "40",
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    port = vn.stdout.readline().rsplit(":", 1)[1].strip()
+    vn, port = virtual_needle_process(plan, "--speed", f"{speed:.6g}", "--rate", "40")
     steer = subprocess.Popen(
         [
             CLI,

@@ -63,6 +63,11 @@ def start_virtual_needle(plan: Path, *args: str) -> tuple[subprocess.Popen, int]
     return vn, int(m.group(1))
 
 
+def steer_argv(plan: Path, port: int, out: Path, *options: str) -> list[str]:
+    """``needle-ompl steer PLAN --tracker 127.0.0.1:PORT OPTIONS --out OUT`` as a child's argv."""
+    return [*CLI, "steer", str(plan), "--tracker", f"127.0.0.1:{port}", *options, "--out", str(out)]
+
+
 def records(folder: Path) -> dict:
     return json.loads((folder / "results.jsonl").read_text().splitlines()[0])
 
@@ -77,20 +82,7 @@ def test_lockstep_steer_equals_simulate_and_replays(plan_file, tmp_path):
         plan_file, "--lockstep", *NOISE, "--seed", "5", "--out", str(tmp_path / "vn")
     )
     steer = subprocess.run(
-        [
-            *CLI,
-            "steer",
-            str(plan_file),
-            "--tracker",
-            f"127.0.0.1:{port}",
-            *NOISE,
-            "--seed",
-            "5",
-            "--tracking-timeout",
-            "10",
-            "--out",
-            str(tmp_path / "st"),
-        ],
+        steer_argv(plan_file, port, tmp_path / "st", *NOISE, "--seed", "5", "--tracking-timeout", "10"),
         capture_output=True,
         text=True,
         timeout=300,
@@ -151,20 +143,7 @@ def test_lockstep_steer_equals_simulate_and_replays(plan_file, tmp_path):
 def test_a_tampered_record_does_not_replay(plan_file, tmp_path):
     vn, port = start_virtual_needle(plan_file, "--lockstep", *NOISE, "--seed", "2")
     subprocess.run(
-        [
-            *CLI,
-            "steer",
-            str(plan_file),
-            "--tracker",
-            f"127.0.0.1:{port}",
-            *NOISE,
-            "--seed",
-            "2",
-            "--tracking-timeout",
-            "10",
-            "--out",
-            str(tmp_path / "st"),
-        ],
+        steer_argv(plan_file, port, tmp_path / "st", *NOISE, "--seed", "2", "--tracking-timeout", "10"),
         check=True,
         capture_output=True,
         timeout=300,
@@ -203,18 +182,7 @@ def test_faults_hold_reject_and_reconnect_without_an_unsafe_command(plan_file, t
     ]
     vn, port = start_virtual_needle(plan_file, *NOISE, "--seed", "7", *faults, "--out", str(tmp_path / "vn"))
     steer = subprocess.run(
-        [
-            *CLI,
-            "steer",
-            str(plan_file),
-            "--tracker",
-            f"127.0.0.1:{port}",
-            *NOISE,
-            "--seed",
-            "7",
-            "--out",
-            str(tmp_path / "st"),
-        ],
+        steer_argv(plan_file, port, tmp_path / "st", *NOISE, "--seed", "7"),
         capture_output=True,
         text=True,
         timeout=300,
@@ -251,7 +219,7 @@ def test_faults_hold_reject_and_reconnect_without_an_unsafe_command(plan_file, t
 def test_ctrl_c_holds_and_keeps_the_record(plan_file, tmp_path):
     vn, port = start_virtual_needle(plan_file, "--speed", "2")
     steer = subprocess.Popen(
-        [*CLI, "steer", str(plan_file), "--tracker", f"127.0.0.1:{port}", "--out", str(tmp_path / "st")],
+        steer_argv(plan_file, port, tmp_path / "st"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -384,7 +352,7 @@ def test_a_step_whose_predicted_shaft_crosses_an_obstacle_is_never_commanded(pla
     blocked.write_text(json.dumps(plan))
     vn, port = start_virtual_needle(blocked, "--lockstep")
     steer = subprocess.run(
-        [*CLI, "steer", str(blocked), "--tracker", f"127.0.0.1:{port}", "--out", str(tmp_path / "st")],
+        steer_argv(blocked, port, tmp_path / "st"),
         capture_output=True,
         text=True,
         timeout=300,
