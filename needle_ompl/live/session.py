@@ -74,7 +74,6 @@ class Session:
         self.links = [tracker] if robot is tracker else [tracker, robot]
         self.opt = options
         self.record = record
-        self.problem = controller.problem
         self.gate = ReadingGate(controller.plan.start_position, controller.u.sensor_sd)
         self.gate_depth = 0.0
         self.seq = 0
@@ -84,12 +83,11 @@ class Session:
         self.rejected: dict[str, int] = {}
         self.in_a_row = 0
         self.last_accepted = time.monotonic()
-        self.state = "running"
         self.state_item: Received | None = None
         self.reached: Received | None = None
         self.observed: dict | None = None
-        self.predictor = Predictor(controller)
         """The last step's observation, recorded after the next command went out."""
+        self.predictor = Predictor(controller)
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self) -> Outcome:
@@ -287,7 +285,6 @@ class Session:
 
     # -- what goes out after a step ------------------------------------------------------------
     def _report(self, state: str, reason: str) -> None:
-        self.state = state
         status = self.predictor.status()
         body = {"seq": self.seq, "depth": self.ctl.depth, **status, "state": state, "reason": reason,
                 "rejected": sum(self.rejected.values()), "holds": self.holds}
