@@ -317,18 +317,23 @@ class Controller:
         the estimate lies on the dead-reckoned frame (ON_PLAN)."""
         if self.filter is not None:
             pe, Re, self.factor = self.filter.p.copy(), self.filter.R.copy(), self.filter.factor
-            on_plan = (np.linalg.norm(pe - self.pb) <= ON_PLAN
-                       and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN)
-            self.pb, self.Rb = pe, Re
-            return on_plan
+            return self._adopt_estimate(pe, Re)
         steps = np.array(self.commanded)
         self.factor = fit_factor(self.factor, steps, np.array([r[0] for r in self.readings[1:]]),
                                  self.plan.start_position, self.plan.start_rotation, self.u.sensor_sd)
         pe, Re = _estimate(steps, self.readings, self.factor, self.plan, self.weight)
-        on_plan = (np.linalg.norm(pe - self.pb) <= ON_PLAN
-                   and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN)
+        return self._adopt_estimate(pe, Re)
+
+    def _adopt_estimate(self, pe: np.ndarray, Re: np.ndarray) -> bool:
+        """Whether the estimate lies on the dead-reckoned frame (within ON_PLAN in position and
+        tangent); if it does the dead-reckoned frame stands (the readings cannot tell them apart,
+        and its roll is exact where the estimate's carries the readings' float32 rounding), else
+        the estimate replaces it."""
+        if (np.linalg.norm(pe - self.pb) <= ON_PLAN
+                and angle_between(Re[:, 2], self.Rb[:, 2]) <= ON_PLAN):
+            return True
         self.pb, self.Rb = pe, Re
-        return on_plan
+        return False
 
     def _sure_target(self) -> tuple[bool, np.ndarray]:
         """Whether the filter is sure the rest of the plan misses the target (by more than SURE
