@@ -42,6 +42,7 @@ from needle_ompl.simulation.outcome import outcome  # noqa: E402
 from needle_ompl.simulation.plant import SimulatedNeedle, run_streams  # noqa: E402
 from needle_ompl.simulation.sensing import as_received  # noqa: E402
 from needle_ompl.studies.simulations import seed_of  # noqa: E402
+from needle_ompl.viz.figures import save  # noqa: E402
 
 LOOPS = ("window", "filter", "true state", "known f")
 
@@ -111,8 +112,7 @@ def figure(rows: list[dict], base: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(f"{base}.{ext}", dpi=150)
+    save(fig, base)
     plt.close(fig)
 
 

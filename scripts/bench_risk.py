@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 from needle_ompl import params as params_mod  # noqa: E402
 from needle_ompl.simulation.risk import cvar  # noqa: E402
 from needle_ompl.studies.simulations import load_simulation  # noqa: E402
+from needle_ompl.viz.figures import save  # noqa: E402
 from needle_ompl.viz.simulation_figures import distribution_figure  # noqa: E402
 
 NOISE = ["--kappa-sd", "0.15", "--kappa-noise", "0.1", "--phi-sd", "0.05", "--sensor-sd", "0.3"]
@@ -171,8 +172,7 @@ def frontier_figure(rows: list[dict], base: Path) -> None:
     ax.set_title("risk objective: replan interval of the local correction", fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    for ext in ("png", "pdf"):
-        fig.savefig(f"{base}.{ext}", dpi=150)
+    save(fig, base)
     plt.close(fig)
 
 
