@@ -77,6 +77,14 @@ def execution_from_args(args: argparse.Namespace) -> dict[str, Any]:
             "estimator": args.estimator}
 
 
+def uncertainty_of(values: Mapping[str, Any]):
+    """The :class:`needle_ompl.simulation.needle.Uncertainty` of the noise fields of ``values``
+    (an execution, or ``vars(args)``)."""
+    from ..simulation.needle import Uncertainty
+
+    return Uncertainty(**{name: values[name] for name in NOISE_FLAGS})
+
+
 def check_noise(values: Mapping[str, Any]) -> None:
     """One-line InputError naming the first noise option (of ``values``, e.g. ``vars(args)``) that
     is not a number >= 0."""

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
-from .noise_options import add_execution_arguments, execution_from_args, loop_of
+from .noise_options import add_execution_arguments, execution_from_args, loop_of, uncertainty_of
 from .noise_options import describe as describe_execution
 
 
@@ -48,13 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def spec_from_args(args: argparse.Namespace, runs: int):
-    from ..simulation.needle import Uncertainty
     from ..simulation.risk import RiskSpec
 
     ex = execution_from_args(args)
-    loop = loop_of(ex)
-    spec = RiskSpec(Uncertainty(ex["kappa_sd"], ex["kappa_noise"], ex["phi_sd"], ex["sensor_sd"]), loop,
-                    runs, args.alpha, args.risk_seed)
+    spec = RiskSpec(uncertainty_of(ex), loop_of(ex), runs, args.alpha, args.risk_seed)
     spec.check()
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers", "", f"must be >= 1, got {args.workers}")

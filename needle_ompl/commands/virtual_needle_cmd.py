@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from .live_options import add_link_arguments, add_seed_arguments
-from .noise_options import add_noise_arguments
+from .noise_options import add_noise_arguments, uncertainty_of
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -93,7 +93,6 @@ def _source(path: str):
 def run(args: argparse.Namespace) -> int:
     from ..live.connection import connect, listen
     from ..live.virtual_needle import Faults, VirtualNeedle
-    from ..simulation.needle import Uncertainty
     from ..studies.simulations import seed_of
     from .live_options import address
 
@@ -111,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"listening on {link.host}:{link.port}", flush=True)
     else:
         link = connect(*address(args.connect, "--connect"))
-    u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
+    u = uncertainty_of(vars(args))
     vn = VirtualNeedle.at(problem.scene, plan.start_position, plan.start_rotation, u, seed, link,
                           rate=args.rate, speed=args.speed, lockstep=args.lockstep, faults=faults,
                           tip_device=args.tip_device)

@@ -142,7 +142,6 @@ class Session:
         self._report(state, reason)
         return Outcome(state, reason, self.holds, dict(self.rejected))
 
-    # -- safety --------------------------------------------------------------------------------
     # -- commands ------------------------------------------------------------------------------
     def _send(self, link: Link, *messages) -> bool:
         ok = link.send(*messages)

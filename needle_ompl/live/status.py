@@ -23,7 +23,6 @@ PATH_SPACING = 1.0
 """mm between the points of ``PlannedPath``."""
 
 
-
 class Predictor:
     """:meth:`status` of one controller. The predicted insertion (commanded prefix x factor, then
     the rest of the plan) is the same shape after every step that keeps the plan, so its peak is

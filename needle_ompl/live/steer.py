@@ -12,7 +12,6 @@ from ..errors import InputError
 from ..path import NeedlePath
 from ..simulation.arcs import merged_segments
 from ..simulation.controller import Controller
-from ..simulation.needle import Uncertainty
 from ..simulation.plant import run_streams
 from ..simulation.run import Execution
 from ..studies.simulations import Simulation, execution_record, seed_of
@@ -63,7 +62,7 @@ def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[
 
 def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
     from ..commands.live_options import plan_and_problem
-    from ..commands.noise_options import check_noise, execution_from_args, loop_of
+    from ..commands.noise_options import check_noise, execution_from_args, loop_of, uncertainty_of
 
     check_noise(vars(args))
     if not (args.tracking_timeout > 0 and args.target_tolerance > 0):
@@ -72,7 +71,7 @@ def steer_from_args(args: argparse.Namespace) -> tuple[Outcome, Path | None]:
     loop, correction = loop_of(execution), execution["correction"]
     _, scene_file, problem, path = plan_and_problem(args.plan, "force")
     registration = read_registration(args.registration)
-    u = Uncertainty(args.kappa_sd, args.kappa_noise, args.phi_sd, args.sensor_sd)
+    u = uncertainty_of(vars(args))
     out = Path(args.out) if args.out else None
     if out is not None and out.exists() and any(out.iterdir()):
         raise InputError(str(out), "", "the record folder exists and is not empty")

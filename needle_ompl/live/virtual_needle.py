@@ -101,13 +101,7 @@ class VirtualNeedle:
         if self.drop_until is not None and now < self.drop_until:
             return None
         pose = self._pose_now()
-        if on_step:
-            p, t = self.needle.read(pose)
-        else:
-            saved, self.needle.sensor_noise = self.needle.sensor_noise, self.off_step
-            p, t = self.needle.read(pose)
-            self.needle.sensor_noise = saved
-        m = reading_matrix((p, t), pose[1])
+        m = reading_matrix(self.needle.read(pose, None if on_step else self.off_step), pose[1])
         if f.jump_at is not None and not self.jumped and self._depth_now() >= f.jump_at:
             self.jumped = True
             d = self.fault_rng.standard_normal(3)

@@ -79,10 +79,12 @@ class SimulatedNeedle:
         self.executed.append((k_true, self.phi_true, ell))
         self.depth = cmd.depth
 
-    def read(self, pose: tuple[np.ndarray, np.ndarray] | None = None) -> Reading:
-        """One raw sensor reading (float64, as the sensor sees it) of the tip, or of ``pose``."""
+    def read(self, pose: tuple[np.ndarray, np.ndarray] | None = None,
+             noise: SensorNoise | None = None) -> Reading:
+        """One raw sensor reading (float64, as the sensor sees it) of the tip, or of ``pose``;
+        its draws from ``noise`` when given, else from the run's sensor stream."""
         p, R = pose if pose is not None else (self.p, self.R)
-        return raw_reading(p, R, self.u.sensor_sd, self.sensor_noise.next())
+        return raw_reading(p, R, self.u.sensor_sd, (noise or self.sensor_noise).next())
 
     @property
     def factor(self) -> float:

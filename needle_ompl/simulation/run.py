@@ -2,7 +2,7 @@
 (:mod:`.controller`) driving the simulated needle and sensor (:mod:`.plant`).
 
 After each commanded step the needle executes it and the sensor reads the tip; the controller
-observes the reading as received (float32, :func:`.sensing.read_sensor`). The true tip only
+observes the reading as received (float32, :func:`.sensing.as_received`). The true tip only
 measures the outcome (:mod:`.outcome`). The run's generators (:func:`.plant.run_streams`) make it
 reproducible and give the open and closed loop of one seed the same needle and sensor noise.
 """
