@@ -147,14 +147,20 @@ def run_terms(runs: Sequence[Run], params: ForceParams, curvature: str = "comman
                  np.array(at_label, float))
 
 
+def log_density(x: np.ndarray, log_median: float, log_sd: float) -> np.ndarray:
+    """ln of the log-normal density at thresholds ``x`` (mN/mm) for ln T ~ N(ln m, s^2):
+    -z^2 / 2 - ln sqrt(2 pi) - ln s - ln x, z = (ln x - ln m) / s."""
+    z = (np.log(x) - log_median) / math.exp(log_sd)
+    return -0.5 * z**2 - 0.5 * math.log(2.0 * math.pi) - log_sd - np.log(x)
+
+
 def log_likelihood(log_median: float, log_sd: float, terms: Terms) -> float:
     """log L at (ln m, ln s): the exact thresholds' log-normal log densities plus, per other
     run, ln sum_rows (F(hi) - F(lo)) e^log_weight (log-sum-exp)."""
     s = math.exp(log_sd)
     total = 0.0
     if terms.exact.size:
-        z = (np.log(terms.exact) - log_median) / s
-        total += float(np.sum(-0.5 * z**2 - 0.5 * math.log(2.0 * math.pi) - log_sd - np.log(terms.exact)))
+        total += float(np.sum(log_density(terms.exact, log_median, log_sd)))
     if terms.run.size:
         with np.errstate(divide="ignore"):
             za = (np.log(terms.lo) - log_median) / s

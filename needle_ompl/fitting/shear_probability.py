@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -42,7 +42,7 @@ from scipy.special import log_ndtr, ndtr
 from .. import force
 from ..errors import InputError
 from ..params import ForceParams
-from .depth_likelihood import Terms, run_terms
+from .depth_likelihood import Terms, log_density, run_terms
 from .depth_likelihood import log_likelihood as depth_log_likelihood
 from .least_squares import FitResult
 from .rundata import Run
@@ -52,6 +52,7 @@ GRID = 0.5
 exact-value fit (:func:`thresholds`)."""
 MIN_LOG_SD = 1e-4
 """Smallest log-sd the likelihood is searched over (a degenerate sample has s -> 0)."""
+NOT_IDENTIFIED = "no run sheared: the threshold's distribution is not identified"
 
 
 def p_damage(peak: float | np.ndarray, median: float, log_sd: float) -> float | np.ndarray:
@@ -92,11 +93,8 @@ def thresholds(runs: Sequence[Run], params: ForceParams, curvature: str = "comma
 
 def log_likelihood(log_median: float, log_sd: float, x: np.ndarray, censored: np.ndarray) -> float:
     """log L of the censored log-normal sample (module docstring) at (ln m, ln s)."""
-    s = math.exp(log_sd)
-    z = (np.log(x) - log_median) / s
-    seen = z[~censored]
-    return float(np.sum(-0.5 * seen**2 - 0.5 * math.log(2 * math.pi) - math.log(s) - np.log(x[~censored]))
-                 + np.sum(log_ndtr(-z[censored])))
+    z = (np.log(x[censored]) - log_median) / math.exp(log_sd)
+    return float(np.sum(log_density(x[~censored], log_median, log_sd)) + np.sum(log_ndtr(-z)))
 
 
 def censored_mle(x: np.ndarray, censored: np.ndarray) -> tuple[float, float]:
@@ -108,11 +106,16 @@ def censored_mle(x: np.ndarray, censored: np.ndarray) -> tuple[float, float]:
         raise InputError("runs", "shear_depth", "a run's peak f_perp at its shearing depth is not positive")
     seen = np.log(x[~censored])
     if seen.size == 0:
-        raise InputError("runs", "shear_depth",
-                         "no run sheared: the threshold's distribution is not identified")
+        raise InputError("runs", "shear_depth", NOT_IDENTIFIED)
     sd0 = float(seen.std()) if seen.size > 1 and seen.std() > 0 else 0.1
     start = np.array([float(seen.mean()), math.log(sd0)])
-    res = minimize(lambda t: -log_likelihood(t[0], t[1], x, censored), start, method="L-BFGS-B",
+    return _maximise(lambda t: log_likelihood(t[0], t[1], x, censored), start)
+
+
+def _maximise(log_l: Callable[[np.ndarray], float], start: np.ndarray) -> tuple[float, float]:
+    """(median, log-sd) at the maximum of ``log_l`` over (ln m, ln s) by L-BFGS-B from ``start``,
+    ln s within [ln MIN_LOG_SD, ln 10]."""
+    res = minimize(lambda t: -log_l(t), start, method="L-BFGS-B",
                    bounds=[(None, None), (math.log(MIN_LOG_SD), math.log(10.0))])
     return math.exp(float(res.x[0])), math.exp(float(res.x[1]))
 
@@ -134,12 +137,8 @@ def fit_threshold(terms: Terms) -> tuple[float, float]:
     """(median, log-sd) maximising :func:`.depth_likelihood.log_likelihood`; InputError when no
     run sheared (the threshold's distribution is not identified)."""
     if all(k == "censored" for k in terms.kinds):
-        raise InputError("runs", "shear_depth",
-                         "no run sheared: the threshold's distribution is not identified")
-    bounds = [(None, None), (math.log(MIN_LOG_SD), math.log(10.0))]
-    res = minimize(lambda t: -depth_log_likelihood(t[0], t[1], terms), _start(terms), method="L-BFGS-B",
-                   bounds=bounds)
-    return math.exp(float(res.x[0])), math.exp(float(res.x[1]))
+        raise InputError("runs", "shear_depth", NOT_IDENTIFIED)
+    return _maximise(lambda t: depth_log_likelihood(t[0], t[1], terms), _start(terms))
 
 
 def fit_shear_probability(runs: Sequence[Run], model: str, params: ForceParams | None = None,
