@@ -59,11 +59,16 @@ class RiskSpec:
             raise InputError("--runs", "", f"must be >= 1, got {self.runs}")
 
     def to_dict(self) -> dict[str, Any]:
-        u, lp = self.u, self.loop
-        return {"kappa_sd": u.kappa_sd, "kappa_noise": u.kappa_noise, "phi_sd": u.phi_sd,
-                "sensor_sd": u.sensor_sd, "loop": "open" if lp.open_loop else "closed",
-                "correction": "local" if lp.local else "tree", "replan_every": lp.replan_every,
-                "replan_time": lp.replan_time, "estimator": lp.estimator, "seed": self.seed}
+        return execution_block(self.u, self.loop, self.seed)
+
+
+def execution_block(u: Uncertainty, loop: Loop, seed: int) -> dict[str, Any]:
+    """The noise and controller a set of runs ran, as a risk block's ``noise`` (and a
+    simulation summary's)."""
+    return {"kappa_sd": u.kappa_sd, "kappa_noise": u.kappa_noise, "phi_sd": u.phi_sd,
+            "sensor_sd": u.sensor_sd, "loop": "open" if loop.open_loop else "closed",
+            "correction": "local" if loop.local else "tree", "replan_every": loop.replan_every,
+            "replan_time": loop.replan_time, "estimator": loop.estimator, "seed": seed}
 
 
 def cvar(values: np.ndarray, level: float = 0.9) -> float:

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..path import write_json_atomic
 from ..simulation import defaults
-from ..simulation.risk import cvar
+from ..simulation.risk import cvar, execution_block
 from .jobs import ResultsFile, open_folder, quiet_worker, run_jobs
 
 SIMULATION = "simulation.json"
@@ -90,11 +90,8 @@ class Simulation:
 
     def noise(self) -> dict[str, Any]:
         """The noise and controller run, as a risk block's ``noise``
-        (:meth:`needle_ompl.simulation.risk.RiskSpec.to_dict`)."""
-        return {"kappa_sd": self.kappa_sd, "kappa_noise": self.kappa_noise, "phi_sd": self.phi_sd,
-                "sensor_sd": self.sensor_sd, "loop": "open" if self.open_loop else "closed",
-                "correction": self.correction, "replan_every": self.replan_every,
-                "replan_time": self.replan_time, "estimator": self.estimator, "seed": self.seed}
+        (:func:`needle_ompl.simulation.risk.execution_block`)."""
+        return execution_block(self.uncertainty(), self.loop(), self.seed)
 
     def jobs(self) -> list[tuple[int, int]]:
         return [(i, r) for i in range(self.envs) for r in range(self.runs)]
