@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from ..jit import numba
 from ..planners.rgrrt_tree import backward_arc
 from .arcs import same_angle
 from .correction import chain_end
