@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .reading_gate import rigid_problem
 
 LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
 ITK_TYPES = ("AffineTransform_double_3_3", "AffineTransform_float_3_3",
@@ -75,10 +76,10 @@ def _read_itk(p: Path) -> np.ndarray:
 
 
 def _check_rigid(m: np.ndarray, path: str) -> None:
-    if not np.all(np.isfinite(m)):
-        raise InputError(path, "matrix", "not finite")
-    R = m[:3, :3]
-    if (np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or abs(np.linalg.det(R) - 1.0) > 1e-3
-            or np.abs(m[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-12):
-        raise InputError(path, "matrix", "not a rigid transform (orthonormal rotation with det 1, "
-                         "last row 0 0 0 1)")
+    """InputError unless ``m`` is rigid as a tip reading must be (:func:`.reading_gate.rigid_problem`)
+    with the last row 0 0 0 1."""
+    problem = rigid_problem(m)
+    if problem is None and not np.abs(m[3] - [0.0, 0.0, 0.0, 1.0]).max() <= 1e-12:  # NaN fails too
+        problem = "last row not 0 0 0 1"
+    if problem is not None:
+        raise InputError(path, "matrix", f"not a rigid transform: {problem}")
