@@ -22,6 +22,19 @@ def add_seed_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run index (default 0)")
 
 
+def listening(args: argparse.Namespace, **options):
+    """The link listening on ``--listen`` at ``--listen-host`` (``options``: the Link's), its
+    address printed; InputError when the port cannot be had."""
+    from ..live.connection import listen
+
+    try:
+        link = listen(args.listen, args.listen_host, **options)
+    except OSError as e:
+        raise InputError("--listen", "", f"cannot listen on {args.listen_host}:{args.listen} ({e})") from e
+    print(f"listening on {link.host}:{link.port}", flush=True)
+    return link
+
+
 def address(text: str, flag: str) -> tuple[str, int]:
     from ..live.connection import parse_address
 

@@ -91,25 +91,17 @@ def _source(path: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..live.connection import connect, listen
+    from ..live.connection import connect
     from ..live.virtual_needle import Faults, VirtualNeedle
     from ..studies.simulations import seed_of
-    from .live_options import address
+    from .live_options import address, listening
 
     _check(args)
     scene_file, problem, plan = _source(args.source)
     seed = seed_of(args.seed, 0, args.run_index)
     faults = Faults(args.drop_after, args.drop_for, args.nan_rate, args.jump_at, args.jump,
                     args.disconnect_at, args.latency / 1000.0)
-    if args.listen is not None:
-        try:
-            link = listen(args.listen, args.listen_host)
-        except OSError as e:
-            where = f"{args.listen_host}:{args.listen}"
-            raise InputError("--listen", "", f"cannot listen on {where} ({e})") from e
-        print(f"listening on {link.host}:{link.port}", flush=True)
-    else:
-        link = connect(*address(args.connect, "--connect"))
+    link = listening(args) if args.listen is not None else connect(*address(args.connect, "--connect"))
     u = uncertainty_of(vars(args))
     vn = VirtualNeedle.at(problem.scene, plan.start_position, plan.start_rotation, u, seed, link,
                           rate=args.rate, speed=args.speed, lockstep=args.lockstep, faults=faults,

@@ -16,7 +16,7 @@ from ..simulation.plant import run_streams
 from ..simulation.run import Execution
 from ..studies.simulations import Simulation, execution_record, seed_of
 from . import devices
-from .connection import Link, connect, listen
+from .connection import Link, connect
 from .inbox import Inbox
 from .record import Record
 from .registration import read_registration
@@ -36,7 +36,7 @@ def estimated_execution(ctl: Controller) -> Execution:
 def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[Link]]:
     """The tracker's and the robot's links, one inbox; messages of other devices are skipped
     and counted (``unknown_device`` in the record's link statistics)."""
-    from ..commands.live_options import address
+    from ..commands.live_options import address, listening
 
     if (args.tracker is None) == (args.listen is None):
         raise InputError("--tracker", "", "give --tracker HOST:PORT or --listen PORT (one of them)")
@@ -47,12 +47,7 @@ def _links(args: argparse.Namespace, tip_device: str) -> tuple[Link, Link, list[
         host, port = address(args.tracker, "--tracker")
         tracker = connect(host, port, **known)
     else:
-        try:
-            tracker = listen(args.listen, args.listen_host, **known)
-        except OSError as e:
-            where = f"{args.listen_host}:{args.listen}"
-            raise InputError("--listen", "", f"cannot listen on {where} ({e})") from e
-        print(f"listening on {tracker.host}:{tracker.port}", flush=True)
+        tracker = listening(args, **known)
     robot = tracker
     if args.robot is not None:
         host, port = address(args.robot, "--robot")
