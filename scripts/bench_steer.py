@@ -52,6 +52,7 @@ import bench_igtl  # noqa: E402
 from needle_ompl.cli import build_parser  # noqa: E402
 from needle_ompl.commands.live_options import plan_and_problem  # noqa: E402
 from needle_ompl.live.connection import listen  # noqa: E402
+from needle_ompl.live.record import read_messages  # noqa: E402
 from needle_ompl.live.steer import steer_from_args  # noqa: E402
 from needle_ompl.live.virtual_needle import Faults, VirtualNeedle  # noqa: E402
 from needle_ompl.simulation.controller import LOCAL_REPLAN_EVERY, Loop  # noqa: E402
@@ -215,15 +216,11 @@ def simulated(plan: Path, seed: int, run: int) -> dict:
     }
 
 
-def log_of(folder: Path) -> list[dict]:
-    return [json.loads(line) for line in (folder / "messages.jsonl").read_text().splitlines()]
-
-
 def sense_times(folder: Path) -> tuple[list[float], list[float]]:
     """Sense-to-command per step: without a correction, and with one minus the correction's time
     (a command's observation is recorded after it)."""
     plain, corrected, waiting = [], [], None
-    for e in log_of(folder):
+    for e in read_messages(folder):
         if e.get("event") == "command" and e.get("sense_to_command") is not None:
             waiting = e["sense_to_command"]
         elif e.get("event") == "observe" and waiting is not None:
@@ -239,7 +236,7 @@ def sense_times(folder: Path) -> tuple[list[float], list[float]]:
 def advanced_in_hold(folder: Path) -> int:
     """Robot reports, while a hold stands, deeper than the hold's depth plus the step under way."""
     bad, holding, depth = 0, False, 0.0
-    for m in log_of(folder):
+    for m in read_messages(folder):
         if m.get("dir") == "out" and m.get("device") == "NeedleCommand":
             c = json.loads(m["text"])
             holding, depth = c["hold"], c["depth"]
@@ -251,7 +248,7 @@ def advanced_in_hold(folder: Path) -> int:
 def max_command(folder: Path) -> float:
     return max(
         json.loads(m["text"])["depth"]
-        for m in log_of(folder)
+        for m in read_messages(folder)
         if m.get("dir") == "out" and m.get("device") == "NeedleCommand"
     )
 
@@ -410,7 +407,7 @@ def section_long(plan: Path, minutes: float, tmp: Path) -> dict:
     steer.wait(60)
     vn.send_signal(signal.SIGINT)
     vn.wait(60)
-    link = [e for e in log_of(folder) if e.get("event") == "link"][0]
+    link = [e for e in read_messages(folder) if e.get("event") == "link"][0]
     rss = np.array([s[1] for s in samples], float)
     settled = rss[len(rss) // 10 :]  # after the first tenth (imports, the tree, first corrections)
     return {
