@@ -6,10 +6,13 @@
 Noise ``--kappa-sd 0.15 --kappa-noise 0.1 --phi-sd 0.05 --sensor-sd 0.3``. Scenes: the first
 ``--scenes`` sphere scenes (seeds 0.. of ``--envs``) that all three objectives plan in
 ``--time`` s, the shipped lung phantom and the chest CT (``--anatomy-time`` s plans). Each
-(scenes, objective) is one ``needle-ompl simulate`` process, ``--runs`` runs per scene, run r of
-scene i with the same seed in every objective (paired runs): force (the baseline: force plans,
+(scenes, arm) is one ``needle-ompl simulate`` process, ``--runs`` runs per scene, run r of
+scene i with the same seed in every arm (paired runs): force (the baseline: force plans,
 tree replanning every 2 mm), risk (``--cost risk``: force plans ranked by executed CVaR90, local
-correction every 10 mm) and length. Then:
+correction every 10 mm with the Kalman filter), window (the risk arm's plans executed by the
+earlier local loop, ``--estimator window``: the estimator's baseline) and length. Per scene,
+the risk and window arms' median executed peak against the limit max(1.3 x the plan's
+bottleneck, bottleneck + 0.5 mN/mm). Then:
 
 - P(damage): a shear threshold distribution fitted (``fit --method shear-probability``) to 35
   SYNTHETIC gel-bench runs of the scenes' force model (threshold log-sd 0.15), applied to every
@@ -46,11 +49,13 @@ from needle_ompl.viz.figures import save  # noqa: E402
 from needle_ompl.viz.simulation_figures import distribution_figure  # noqa: E402
 
 NOISE = ["--kappa-sd", "0.15", "--kappa-noise", "0.1", "--phi-sd", "0.05", "--sensor-sd", "0.3"]
-ARMS = ("force", "risk", "length")
-ARM_LOOP = {"force": ("--correction", "tree"), "risk": ("--correction", "local"),
-            "length": ("--correction", "tree")}
+ARMS = ("force", "risk", "window", "length")
+ARM_COST = {"force": "force", "risk": "risk", "window": "risk", "length": "length"}
+ARM_LOOP = {"force": ("--correction", "tree"), "risk": ("--correction", "local", "--estimator", "filter"),
+            "window": ("--correction", "local", "--estimator", "window"), "length": ("--correction", "tree")}
 """Each arm's controller, given explicitly (the force and length baselines replan through the tree
-every 2 mm; the risk objective corrects locally every 10 mm)."""
+every 2 mm; the risk objective corrects locally every 10 mm, from the filter or, the window arm,
+from the earlier window fit)."""
 FRONTIER = (2.0, 5.0, 10.0, 20.0)
 CLI = str(Path(sys.executable).with_name("needle-ompl"))
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
@@ -98,6 +103,20 @@ def arm_stats(recs: list[dict], shear: params_mod.ForceParams) -> dict:
             "p_damage": float(np.mean([shear.p_damage(float(p)) for p in peak])),
             "peak_over_nominal": float(np.median(peak / nominal)),
             "replan_hz": float(np.median(hz)) if hz else None}
+
+
+def peak_limits(recs: list[dict]) -> list[dict]:
+    """Per scene: the median executed peak, the plan's bottleneck and the limit max(1.3 x it,
+    it + 0.5 mN/mm)."""
+    out = []
+    for i in sorted({r["scene"] for r in recs}):
+        rs = [r for r in recs if r["scene"] == i]
+        b = float(rs[0]["plan_max_force"])
+        peak = float(np.median([r["peak_force"] for r in rs]))
+        limit = max(1.3 * b, b + 0.5)
+        out.append({"scene": i, "bottleneck": b, "peak_median": peak, "limit": limit,
+                    "within": peak <= limit})
+    return out
 
 
 def per_scene_cvar_ratio(risk: list[dict], force: list[dict]) -> list[float]:
@@ -197,19 +216,26 @@ def main() -> None:
     for name, scene, envs, budget in (("spheres", "spheres", args.envs, args.time),
                                       ("lung", "lung", 1, args.anatomy_time),
                                       ("chest CT", chest, 1, args.anatomy_time)):
-        recs = {arm: simulate(out / name.replace(" ", "_") / arm, scene, args, arm, envs, budget,
-                              ARM_LOOP[arm]) for arm in ARMS}
+        recs = {}
+        for arm in ARMS:
+            folder = out / name.replace(" ", "_") / arm
+            if arm == "window" and not (folder / "plans").exists():  # the risk arm's plans
+                shutil.copytree(out / name.replace(" ", "_") / "risk" / "plans", folder / "plans")
+            recs[arm] = simulate(folder, scene, args, ARM_COST[arm], envs, budget, ARM_LOOP[arm])
         keep = sorted(set.intersection(*({r["scene"] for r in v} for v in recs.values())))[: args.scenes]
         groups[name] = {arm: [r for r in v if r["scene"] in keep] for arm, v in recs.items()}
     report: dict = {"args": vars(args), "shear": shear.to_dict(), "groups": {}}
     lines = ["| scenes | objective | runs | target error median / q90 (mm) | contact runs | peak f_perp "
              "median / q90 / CVaR90 (mN/mm) | executed peak / plan bottleneck (median) | P(damage) | "
              "replan Hz per run (median) |", "|---|---|---|---|---|---|---|---|---|"]
-    ratios = []
+    ratios, window_ratios, limits = [], [], {"risk": [], "window": []}
     for name, g in groups.items():
         n = len({r["scene"] for r in g["force"]})
         report["groups"][name] = {arm: arm_stats(v, shear) for arm, v in g.items()}
         ratios += per_scene_cvar_ratio(g["risk"], g["force"])
+        window_ratios += per_scene_cvar_ratio(g["window"], g["force"])
+        for arm in limits:
+            limits[arm] += [{"group": name, **x} for x in peak_limits(g[arm])]
         for arm in ARMS:
             s = report["groups"][name][arm]
             hz = "-" if s["replan_hz"] is None else f"{s['replan_hz']:.0f}"
@@ -217,9 +243,10 @@ def main() -> None:
                          f"{s['error_q90']:.3f} | {s['contact']} | {s['peak_median']:.2f} / "
                          f"{s['peak_q90']:.2f} / {s['cvar90']:.2f} | {s['peak_over_nominal']:.2f} | "
                          f"{100 * s['p_damage']:.2f} % | {hz} |")
-    report["cvar_ratio_risk_over_force"] = {"median": float(np.median(ratios)), "scenes": len(ratios),
-                                            "q25": float(np.quantile(ratios, 0.25)),
-                                            "q75": float(np.quantile(ratios, 0.75))}
+    for key, rs in (("cvar_ratio_risk_over_force", ratios), ("cvar_ratio_window_over_force", window_ratios)):
+        report[key] = {"median": float(np.median(rs)), "scenes": len(rs),
+                       "q25": float(np.quantile(rs, 0.25)), "q75": float(np.quantile(rs, 0.75))}
+    report["peak_limits"] = limits
     distribution_figure({f"{arm} objective": groups["spheres"][arm] for arm in ARMS},
                         out / "risk_distributions",
                         f"spheres: {args.runs} runs per scene, kappa sd 0.15, noise 0.1/mm, bevel 0.05 rad, "
@@ -231,8 +258,17 @@ def main() -> None:
     report["frontier"] = frontier(out, out / "spheres" / "risk", args, args.envs, shear)
     frontier_figure(report["frontier"], out / "risk_frontier")
     r = report["cvar_ratio_risk_over_force"]
+    w = report["cvar_ratio_window_over_force"]
     lines += ["", f"executed CVaR90, risk / force objective, per scene (paired runs): median "
-              f"{r['median']:.3f} (quartiles {r['q25']:.3f}-{r['q75']:.3f}) over {r['scenes']} scenes", "",
+              f"{r['median']:.3f} (quartiles {r['q25']:.3f}-{r['q75']:.3f}) over {r['scenes']} scenes; "
+              f"window loop / force: median {w['median']:.3f} (quartiles {w['q25']:.3f}-{w['q75']:.3f})", ""]
+    for arm, rows in limits.items():
+        over = [f"{x['group']} {x['scene']} ({x['peak_median']:.2f} > {x['limit']:.2f})"
+                for x in rows if not x["within"]]
+        lines.append(f"{arm}: executed peak median within max(1.3 x, +0.5 mN/mm) of the plan's bottleneck "
+                     f"on {sum(x['within'] for x in rows)} of {len(rows)} scenes"
+                     + (f"; over: {', '.join(over)}" if over else ""))
+    lines += ["",
               "| scene | risk wall (s) | CVaR90 risk / simulate | P(damage) risk / simulate |",
               "|---|---|---|---|"]
     for c in report["calibration"]:

@@ -59,25 +59,39 @@ connection the previous plan is kept. A longer search (2000 extensions) after a 
 one connected in 7 of 348 cases (the lung phantom, the chest CT, the default scene and three
 sphere scenes, 100 runs each), left CVaR90 and the target error as they were, and took a
 third to a half of the loop's time."""
-CAPS = (1.0, 1.5, 2.5, math.inf)
+CAPS = (1.0, 1.15, 1.3, 1.5, 2.0, 2.5, math.inf)
 """Local correction: bottleneck caps tried in turn, in units of the plan's own bottleneck; each
-piece may bend at most cap / n (n: its load), so corrections move to where n is small."""
+piece may bend at most cap / n (n: its load), so corrections move to where n is small. The
+ladder is fine below 1.5 because a bottleneck-optimal plan may press its bottleneck along most
+of its length (the risk plans of sphere 0 and 4: within 7 % of it over 82 % and 69 % of the
+final shaft), so a correction of such a plan is a min-max problem whose answer lies just above
+1; on sphere 0's
+risk plan (24 paired runs) the ladder (1, 1.5, 2.5, inf) executed a median peak of 5.26
+mN/mm, this one 5.18."""
 CORRECTION_CLEARANCE = 0.5
 """Share of the needle's clearance a local correction must keep from obstacles (it stays close
 to a plan that kept all of it; the tree replanner keeps all)."""
 STOP_AHEAD = 1e-3
 """mm: the insertion stops when the target lies less than this ahead of the estimated tip."""
-SURE = 2.0
+SURE = 1.0
 """With the filter (``Loop.estimator``): a replan corrects only the part of the predicted miss
-beyond SURE standard deviations of its uncertainty (Mahalanobis), none when it is within."""
+beyond SURE standard deviations of its uncertainty (Mahalanobis), none when it is within. A
+correction is cheapest early (a miss e corrected over the L mm left costs about e mu f_c / L
+of f_perp), so waiting for certainty costs force too: on four sphere risk plans, the lung
+phantom and the chest CT (24 paired runs each, the risk study's noise) SURE 1 with HEDGE 0.5
+kept every scene's median peak within max(1.3 x, +0.5 mN/mm) of its plan's bottleneck,
+SURE 2 with HEDGE 1 missed on sphere 4 (3.63 against 3.29 mN/mm), SURE 3 by more (3.91)."""
 AIM = 0.3
 """mm: with the filter, a replan leaves a predicted miss this small (every correction costs
 force, the later the more per mm of miss; on four sphere scenes x 12 paired runs, 0.3 instead
 of 0 lowered the median executed peak by up to 0.5 mN/mm for a median target error of 0.3 mm
 instead of 0.2)."""
-HEDGE = 1.0
+HEDGE = 0.5
 """With the filter: commands divide the planned curvature by the factor estimate plus HEDGE of
-its sd (:meth:`Controller._commanded_factor`)."""
+its sd (:meth:`Controller._commanded_factor`). Bending less than planned protects the loaded
+base from a needle that bends more than the estimate says, but a needle that bends less leaves
+a miss to correct later; on the scenes of ``SURE``, 0 missed the limit on sphere 0 (5.33
+against 5.27 mN/mm), 1 on sphere 4, 0.5 on none."""
 DIRECTION_SLACK = 0.5
 """With the filter: a correction leaves an arrival direction within this share of the target
 cone as it is (straightening the tip costs force; the cone admits it)."""
