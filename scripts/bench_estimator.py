@@ -15,9 +15,14 @@ state*, the filter loop's decisions taken from the true tip frame and factor at 
 *known f*: the plan commanded with the run's true factor and never corrected: its excess over
 the plan's bottleneck is what the per-millimetre curvature noise alone puts on this plan (no
 controller can foresee it), its target error what the needle misses by without correction.
+And the frontier's *bound* (:mod:`needle_ompl.simulation.correction_bound`), per run and
+accuracy ``--accuracy`` a: the cheapest single correction that meets the target within a from
+the true state, at a depth where the readings know the miss to a.
 
 Per (sd, loop): executed peak minus the plan's bottleneck (median, q90 over the runs of all
-scenes) and the target error (median, q90); ``OUT/estimator.json``, ``OUT/estimator_frontier.png``.
+scenes) and the target error (median, q90); per (sd, a): the bound's excess (median, q90 over
+the runs it exists for, and how many); ``OUT/estimator.json``, ``OUT/table.md``,
+``OUT/estimator_frontier.png``.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from needle_ompl.path import from_dict, read_json  # noqa: E402
 from needle_ompl.problem import NeedleProblem  # noqa: E402
 from needle_ompl.scenes.random_spheres import random_spheres_scene  # noqa: E402
 from needle_ompl.simulation.controller import LOCAL_REPLAN_EVERY, Controller, Loop  # noqa: E402
+from needle_ompl.simulation.correction_bound import run_bound  # noqa: E402
 from needle_ompl.simulation.needle import Uncertainty  # noqa: E402
 from needle_ompl.simulation.outcome import outcome  # noqa: E402
 from needle_ompl.simulation.plant import SimulatedNeedle, run_streams  # noqa: E402
@@ -87,33 +93,56 @@ def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) 
             "hz": float(np.median(1.0 / np.array(times))) if times else None}
 
 
-def figure(rows: list[dict], base: Path) -> None:
+def figure(rows: list[dict], bounds: list[dict], base: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    sds = sorted({r["sd"] for r in rows})
+    fig, axes = plt.subplots(1, len(sds), figsize=(4.2 * len(sds), 4.0), sharey=True, squeeze=False)
     colours = {"window": "#b5482a", "filter": "#2a7f62", "true state": "#3b5fa8", "known f": "#777777"}
-    for loop in LOOPS:
-        rs = [r for r in rows if r["loop"] == loop]
-        for stat, marker, ls in (("median", "o", "-"), ("q90", "^", "--")):
-            x = [r[f"error_{stat}"] for r in rs]
-            y = [r[f"excess_{stat}"] for r in rs]
-            ax.plot(x, y, marker=marker, ls=ls, color=colours[loop], label=f"{loop} ({stat})")
-            for r, xi, yi in zip(rs, x, y, strict=True):
-                if loop in ("true state", "known f") and r is not rs[0]:
-                    continue  # the same at every sd: labelled once
-                label = f"{r['sd']:g}" if loop in ("window", "filter") else "any sd"
-                ax.annotate(label, (xi, yi), textcoords="offset points", xytext=(4, 3), fontsize=7)
-    ax.set_xlabel("target error (mm)")
-    ax.set_ylabel("executed peak f_perp - plan bottleneck (mN/mm)")
-    ax.set_title("estimators over sensor sd (labels, mm); known f: no correction", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    for ax, sd in zip(axes[0], sds, strict=True):
+        for loop in LOOPS:
+            r = next(x for x in rows if x["sd"] == sd and x["loop"] == loop)
+            ax.plot([r["error_median"]], [r["excess_median"]], "o", color=colours[loop],
+                    label=f"{loop} (median)")
+            ax.plot([r["error_q90"]], [r["excess_q90"]], "^", color=colours[loop], mfc="none",
+                    label=f"{loop} (q90)")
+        bs = [b for b in bounds if b["sd"] == sd and b["excess_median"] is not None]
+        ax.plot([b["accuracy"] for b in bs], [b["excess_median"] for b in bs], "k-", lw=1.5,
+                label="bound at accuracy a (median)")
+        ax.plot([b["accuracy"] for b in bs], [b["excess_q90"] for b in bs], "k--", lw=1.0,
+                label="bound at accuracy a (q90)")
+        ax.set_title(f"sensor sd {sd:g} mm", fontsize=9)
+        ax.set_xlabel("target error / accuracy a (mm)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("executed peak f_perp - plan bottleneck (mN/mm)")
+    axes[0][-1].legend(fontsize=6.5, loc="upper right")
+    fig.suptitle("closed-loop estimators against the single-correction bound; known f: no correction",
+                 fontsize=9)
     fig.tight_layout()
     save(fig, base)
     plt.close(fig)
+
+
+def bound_rows(cases, u: Uncertainty, runs: int,
+               accuracies: tuple[float, ...]) -> tuple[list[dict], list[dict]]:
+    """The bound per run and accuracy, and its median / q90 excess over the plan per accuracy."""
+    per_run = []
+    for i, problem, plan, bottleneck in cases:
+        for r in range(runs):
+            got = run_bound(problem, plan, u, seed_of(0, i, r), accuracies)
+            per_run += [{"scene": i, "run": r, "sd": u.sensor_sd, "accuracy": a,
+                         "excess": None if v is None else v - bottleneck} for a, v in got.items()]
+    rows = []
+    for a in accuracies:
+        ex = np.array([x["excess"] for x in per_run if x["accuracy"] == a and x["excess"] is not None])
+        rows.append({"sd": u.sensor_sd, "accuracy": a, "runs": int(ex.size),
+                     "of": sum(x["accuracy"] == a for x in per_run),
+                     "excess_median": float(np.median(ex)) if ex.size else None,
+                     "excess_q90": float(np.quantile(ex, 0.9)) if ex.size else None})
+    return rows, per_run
 
 
 def main() -> None:
@@ -122,6 +151,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, nargs="+", default=None)
     ap.add_argument("--runs", type=int, default=12)
     ap.add_argument("--sd", type=float, nargs="+", default=[0.1, 0.3, 0.5])
+    ap.add_argument("--accuracy", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.5, 0.75, 1.0])
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_estimator"))
     args = ap.parse_args()
     out = Path(args.out)
@@ -136,9 +166,14 @@ def main() -> None:
         plan = from_dict(body, str(f), scene.needle.kappa_max)
         cases.append((i, NeedleProblem(scene, "force"), plan,
                       force.bottleneck_cost(plan.curvature, plan.length, scene.force_model, plan.tissue)))
-    rows, runs = [], []
+    rows, runs, bounds, bound_runs = [], [], [], []
     for sd in args.sd:
         u = Uncertainty(0.15, 0.1, 0.05, sd)
+        got, per_run = bound_rows(cases, u, args.runs, tuple(args.accuracy))
+        bounds += got
+        bound_runs += per_run
+        for b in got:
+            print(json.dumps(b), flush=True)
         for loop in LOOPS:
             recs = []
             for i, problem, plan, bottleneck in cases:
@@ -158,14 +193,20 @@ def main() -> None:
             rows.append(row)
             runs += recs
             print(json.dumps(row), flush=True)
-    (out / "estimator.json").write_text(json.dumps({"rows": rows, "runs": runs}, indent=1) + "\n")
-    figure(rows, out / "estimator_frontier")
+    (out / "estimator.json").write_text(json.dumps({"rows": rows, "runs": runs, "bounds": bounds,
+                                                    "bound_runs": bound_runs}, indent=1) + "\n")
+    figure(rows, bounds, out / "estimator_frontier")
     lines = ["| sensor sd (mm) | loop | excess over plan median / q90 (mN/mm) | target error median / q90 "
              "(mm) | contacts | corrections per run |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['sd']:g} | {r['loop']} | {r['excess_median']:.2f} / {r['excess_q90']:.2f} | "
                      f"{r['error_median']:.3f} / {r['error_q90']:.3f} | {r['contacts']} | "
                      f"{r['corrections']:.1f} |")
+    lines += ["", "| sensor sd (mm) | accuracy a (mm) | bound's excess over plan median / q90 (mN/mm) | runs "
+              "with a single correction within a |", "|---|---|---|---|"]
+    for b in bounds:
+        med = "-" if b["excess_median"] is None else f"{b['excess_median']:.2f} / {b['excess_q90']:.2f}"
+        lines.append(f"| {b['sd']:g} | {b['accuracy']:g} | {med} | {b['runs']} of {b['of']} |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
