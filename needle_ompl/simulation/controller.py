@@ -35,7 +35,7 @@ from . import defaults
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, same_angle
 from .correction import PIECE, pieces
 from .estimator import TipFilter
-from .local_correction import LocalCorrection
+from .local_correction import CAPS, LocalCorrection
 from .needle import Uncertainty
 from .replanner import Prefix, Replanner
 from .sensing import WINDOW, angle_between, fit_factor, fit_tip, model_sd, trace
@@ -81,6 +81,14 @@ base from a needle that bends more than the estimate says, but a needle that ben
 a miss to correct later; on the scenes of ``SURE``, with SURE 1, HEDGE 0 missed the limit on
 spheres 0 and 4 (5.35 against 5.27 mN/mm, 3.30 against 3.29), HEDGE 1 on sphere 4 (3.55),
 HEDGE 0.5 on none."""
+SMALL_MISS = 0.5
+"""mm: with the filter, a predicted miss no larger is corrected only where that keeps every
+piece within the plan's own bottleneck (the first cap); otherwise it is left. A small miss
+late costs the most: 0.07 mm corrected 7 mm before the target bends the last pieces by about
+2 e / L^2 = 0.003 /mm, some 0.7 mN/mm under their load. On the 24 sphere risk plans of
+``scripts/bench_risk.py`` (20 paired runs each) the median peak exceeded the limit
+max(1.3 x, +0.5 mN/mm) of the plan's bottleneck on 9 scenes without this rule, on 7 with it,
+for a target error median / q90 over all runs of 0.27 / 0.41 mm instead of 0.25 / 0.39."""
 ESTIMATORS = ("window", "filter")
 
 
@@ -179,6 +187,8 @@ class Controller(LocalCorrection):
         self.pending: tuple[Command, float, tuple[float, float, float]] | None = None
         """The step commanded and not yet observed: the command, its length, its tissue."""
         self.done = False
+        self.miss_size = math.inf
+        """mm: the filter's predicted miss at the last replan."""
         self.stopped: str | None = None
         """Why the controller stopped before the insertion was over (an unsafe step), or None."""
 
@@ -343,6 +353,7 @@ class Controller(LocalCorrection):
         current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
         m, S, (_, Re) = self.filter.miss(b, ell, current, self.target)
         d = math.sqrt(float(m @ np.linalg.solve(S + 1e-12 * np.eye(2), m)))
+        self.miss_size = float(np.linalg.norm(m))  # for SMALL_MISS
         keep = max(SURE / d, AIM / max(float(np.linalg.norm(m)), 1e-12)) if d > 0.0 else 1.0
         if keep >= 1.0:
             return False, self.target
@@ -354,8 +365,9 @@ class Controller(LocalCorrection):
         self.replans.append(Replan(self.depth, time.perf_counter() - t0, outcome))
 
     def _replan(self) -> None:
-        """Estimate factor and tip; keep the plan if the tip is on it, else correct it locally
-        (``Loop.local``) or replan from the estimate."""
+        """Estimate factor and tip; keep the plan if the tip is on it (with the filter: if the
+        miss is not sure, or small and not correctable within the plan's bottleneck,
+        ``SMALL_MISS``), else correct it locally (``Loop.local``) or replan from the estimate."""
         t0 = time.perf_counter()
         planned = (self.pb, self.Rb)
         moved = not np.array_equal(self.target, self.scene.target)
@@ -367,6 +379,13 @@ class Controller(LocalCorrection):
             self.replans.append(Replan(self.depth, time.perf_counter() - t0, "on plan"))
             return
         pe, Re = self.pb, self.Rb
+        if self.filter is not None and not moved and self.miss_size <= SMALL_MISS:
+            local = self._local_correction(pe, Re, planned, target, CAPS[:1])
+            if local is not None and local[1]:
+                self._adopt(local[0], t0, "corrected")
+            else:
+                self.replans.append(Replan(self.depth, time.perf_counter() - t0, "kept"))
+            return
         local = self._local_correction(pe, Re, planned, target) if self.loop.local or moved else None
         if local is not None and local[1]:
             self._adopt(local[0], t0, "corrected")
