@@ -118,7 +118,7 @@ def figure(rows: list[dict], bounds: list[dict], base: Path) -> None:
         ax.set_xlabel("target error / accuracy a (mm)")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("executed peak f_perp - plan bottleneck (mN/mm)")
-    axes[0][-1].legend(fontsize=6.5, loc="upper right")
+    axes[0][0].legend(fontsize=6.5, loc="upper right")
     fig.suptitle("closed-loop estimators against the single-correction bound; known f: no correction",
                  fontsize=9)
     fig.tight_layout()

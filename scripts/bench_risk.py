@@ -56,6 +56,8 @@ ARM_LOOP = {"force": ("--correction", "tree"), "risk": ("--correction", "local",
 """Each arm's controller, given explicitly (the force and length baselines replan through the tree
 every 2 mm; the risk objective corrects locally every 10 mm, from the filter or, the window arm,
 from the earlier window fit)."""
+ARM_LABEL = {"force": "force objective", "risk": "risk objective", "window": "risk plans, window loop",
+             "length": "length objective"}
 FRONTIER = (2.0, 5.0, 10.0, 20.0)
 CLI = str(Path(sys.executable).with_name("needle-ompl"))
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
@@ -247,7 +249,7 @@ def main() -> None:
         report[key] = {"median": float(np.median(rs)), "scenes": len(rs),
                        "q25": float(np.quantile(rs, 0.25)), "q75": float(np.quantile(rs, 0.75))}
     report["peak_limits"] = limits
-    distribution_figure({f"{arm} objective": groups["spheres"][arm] for arm in ARMS},
+    distribution_figure({ARM_LABEL[arm]: groups["spheres"][arm] for arm in ARMS},
                         out / "risk_distributions",
                         f"spheres: {args.runs} runs per scene, kappa sd 0.15, noise 0.1/mm, bevel 0.05 rad, "
                         "sensor 0.3 mm")
@@ -268,6 +270,12 @@ def main() -> None:
         lines.append(f"{arm}: executed peak median within max(1.3 x, +0.5 mN/mm) of the plan's bottleneck "
                      f"on {sum(x['within'] for x in rows)} of {len(rows)} scenes"
                      + (f"; over: {', '.join(over)}" if over else ""))
+    lines += ["", "| scene | plan bottleneck | limit | executed peak median: risk / window (same plans) | "
+              "within: risk / window |", "|---|---|---|---|---|"]
+    for x, w in zip(limits["risk"], limits["window"], strict=True):
+        lines.append(f"| {x['group']} {x['scene']} | {x['bottleneck']:.2f} | {x['limit']:.2f} | "
+                     f"{x['peak_median']:.2f} / {w['peak_median']:.2f} | "
+                     f"{'yes' if x['within'] else '**no**'} / {'yes' if w['within'] else 'no'} |")
     lines += ["",
               "| scene | risk wall (s) | CVaR90 risk / simulate | P(damage) risk / simulate |",
               "|---|---|---|---|"]
