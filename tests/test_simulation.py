@@ -22,6 +22,7 @@ from needle_ompl.geometry import arc_apply, frame_from_direction
 from needle_ompl.path import NeedlePath, from_dict
 from needle_ompl.problem import NeedleProblem
 from needle_ompl.scenes.random_spheres import random_spheres_scene
+from needle_ompl.simulation import controller as controller_module
 from needle_ompl.simulation.arcs import bevel_angle, merged_segments
 from needle_ompl.simulation.connect import PrefixEnvelope, with_prefix
 from needle_ompl.simulation.controller import Controller, Loop
@@ -374,3 +375,48 @@ def test_the_summary_line_flags_plans_above_the_shear_threshold():
     assert above_shear_flag([], 20) == above_shear_flag(None, 1) == ""
     # a resumed folder's older records carry no plan_p_damage (summarise gives None)
     assert above_shear_flag([{**one[0], "plan_p_damage": None}], 1).endswith("median 17.6 mN/mm")
+
+
+def _replanned_at(problem, path, offset: float, depth: float = 60.0):
+    """A filter loop driven with exact readings to ``depth`` mm (commands unhedged: the tip is
+    on the plan), its estimate then moved ``offset`` mm across the plan's end tangent (the
+    rest of the plan, moved with it, misses by ``offset``) and made certain, and replanned
+    once: the outcome and the force model's bottleneck of the commanded prefix plus the rest of
+    the plan it keeps."""
+    u = Uncertainty(0.15, 0.1, 0.05, 0.3)
+    ctl = Controller(problem, path, u, Loop(replan_every=1e9, local=True), np.random.default_rng(0))
+    while ctl.depth < depth - 1e-9:
+        cmd = ctl.command()
+        p, R = arc_apply(ctl.pb, ctl.Rb, cmd.kappa * ctl.factor, cmd.phi, cmd.depth - ctl.depth)
+        ctl.observe((p, R[:, 2]))
+    ctl.filter.p = ctl.filter.p + offset * path.frames()[-1][1][:, 0]
+    ctl.filter.P = np.eye(8) * 1e-10
+    ctl._replan()
+    assert ctl.miss_size == pytest.approx(offset, abs=0.02)
+    done = np.array(ctl.commanded)
+    rest = ctl.remaining_arcs()
+    k = np.concatenate([done[:, 0] * ctl.factor, [a[0] for a in rest]])
+    ell = np.concatenate([done[:, 2], [a[2] for a in rest]])
+    return ctl.replans[-1].outcome, force.bottleneck_cost(k, ell, problem.params)
+
+
+@pytest.mark.parametrize("offset", [0.4, 1.5])
+def test_a_small_sure_miss_is_left_when_its_correction_would_pass_the_first_cap(sphere_case, monkeypatch,
+                                                                               offset):
+    """SMALL_MISS: a certain predicted miss of 0.4 mm at 100 mm whose correction cannot keep
+    within the first cap (here 0.5 x the plan's bottleneck) is left: the loop keeps its plan,
+    whose cost by the force model is the plan's, where the loop without the rule corrects it;
+    a 1.5 mm miss is corrected either way, alike."""
+    _, problem, path = sphere_case
+    monkeypatch.setattr(controller_module, "HEDGE", 0.0)
+    monkeypatch.setattr(controller_module, "CAPS", (0.5, *controller_module.CAPS))
+    outcome, cost = _replanned_at(problem, path, offset, 100.0)
+    monkeypatch.setattr(controller_module, "SMALL_MISS", 0.0)
+    outcome_without, cost_without = _replanned_at(problem, path, offset, 100.0)
+    assert outcome_without == "corrected"
+    if offset < 0.5:
+        planned = force.bottleneck_cost(path.curvature, path.length, problem.params)
+        assert outcome == "kept"
+        assert cost == pytest.approx(planned, rel=1e-3)
+    else:
+        assert outcome == "corrected" and cost == pytest.approx(cost_without, rel=1e-12)
