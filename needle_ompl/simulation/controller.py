@@ -117,8 +117,9 @@ class Loop:
 
 @dataclass
 class Replan:
-    """One replan: insertion depth (mm), wall time (s), outcome ("on plan", "corrected", "new",
-    "kept")."""
+    """One replan: insertion depth (mm), wall time (s), outcome: "on plan" (no sure miss),
+    "corrected" (locally), "new" (a tree connection) or "kept" (the previous plan kept: no
+    connection found, or with the filter a small miss left, ``SMALL_MISS``)."""
 
     depth: float
     time: float
