@@ -87,11 +87,10 @@ def uncertainty_of(values: Mapping[str, Any]):
 
 def check_noise(values: Mapping[str, Any]) -> None:
     """One-line InputError naming the first noise option (of ``values``, e.g. ``vars(args)``) that
-    is not a number >= 0."""
-    for name, flag in NOISE_FLAGS.items():
-        v = values[name]
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(flag, "", f"must be a number >= 0, got {v}")
+    is not a number >= 0 (:meth:`needle_ompl.simulation.needle.Uncertainty.check`)."""
+    from ..simulation.needle import Uncertainty
+
+    Uncertainty(*(values[name] for name in NOISE_FLAGS)).check()
 
 
 def loop_of(execution: Mapping[str, Any]):

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 
 @dataclass(frozen=True)
 class Uncertainty:
@@ -24,6 +26,14 @@ class Uncertainty:
     kappa_noise: float = 0.0
     phi_sd: float = 0.0
     sensor_sd: float = 0.0
+
+    def check(self) -> None:
+        """One-line InputError naming the option (``--kappa-sd`` for ``kappa_sd``, ...) of the
+        first value that is not a number >= 0."""
+        for name in ("kappa_sd", "kappa_noise", "phi_sd", "sensor_sd"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError("--" + name.replace("_", "-"), "", f"must be a number >= 0, got {v}")
 
 
 class TrueNeedle:

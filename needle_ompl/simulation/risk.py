@@ -49,10 +49,7 @@ class RiskSpec:
 
     def check(self) -> None:
         """One-line InputError naming the first option that cannot run."""
-        for flag, value in (("--kappa-sd", self.u.kappa_sd), ("--kappa-noise", self.u.kappa_noise),
-                            ("--phi-sd", self.u.phi_sd), ("--sensor-sd", self.u.sensor_sd)):
-            if not math.isfinite(value) or value < 0:
-                raise InputError(flag, "", f"must be a non-negative number, got {value}")
+        self.u.check()
         if not (math.isfinite(self.alpha) and 0.0 < self.alpha < 1.0):
             raise InputError("--alpha", "", f"must lie in (0, 1), got {self.alpha}")
         if self.runs < 1:

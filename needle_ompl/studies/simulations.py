@@ -113,14 +113,11 @@ def check(sim: Simulation) -> None:
     for flag, value in (("--runs", sim.runs), ("--envs", sim.envs)):
         if value < 1:
             raise InputError(flag, "", f"must be >= 1, got {value}")
-    for flag, value, positive in (
-            ("--time", sim.time, True), ("--replan-every", sim.replan_every, True),
-            ("--replan-time", sim.replan_time, True), ("--kappa-sd", sim.kappa_sd, False),
-            ("--kappa-noise", sim.kappa_noise, False), ("--phi-sd", sim.phi_sd, False),
-            ("--sensor-sd", sim.sensor_sd, False)):
-        if not math.isfinite(value) or value < 0 or (positive and value == 0):
-            kind = "positive" if positive else "non-negative"
-            raise InputError(flag, "", f"must be a {kind} number, got {value}")
+    for flag, value in (("--time", sim.time), ("--replan-every", sim.replan_every),
+                        ("--replan-time", sim.replan_time)):
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(flag, "", f"must be a positive number, got {value}")
+    sim.uncertainty().check()
     if sim.scene != SPHERES:
         if not Path(sim.scene).is_file():
             raise InputError(sim.scene, "", "scene file not found")
