@@ -406,15 +406,16 @@ def test_a_small_sure_miss_is_left_when_its_correction_would_pass_the_first_cap(
     """SMALL_MISS: a certain predicted miss of 0.4 mm at 100 mm whose correction cannot keep
     within the first cap (here 0.5 x the plan's bottleneck) is left: the loop keeps its plan,
     whose cost by the force model is the plan's, where the loop without the rule corrects it;
-    a 1.5 mm miss is corrected either way, alike."""
+    a 1.5 mm miss (over SMALL_MISS) is corrected either way, alike."""
     _, problem, path = sphere_case
+    small = offset < controller_module.SMALL_MISS
     monkeypatch.setattr(controller_module, "HEDGE", 0.0)
     monkeypatch.setattr(controller_module, "CAPS", (0.5, *controller_module.CAPS))
     outcome, cost = _replanned_at(problem, path, offset, 100.0)
     monkeypatch.setattr(controller_module, "SMALL_MISS", 0.0)
     outcome_without, cost_without = _replanned_at(problem, path, offset, 100.0)
     assert outcome_without == "corrected"
-    if offset < 0.5:
+    if small:
         planned = force.bottleneck_cost(path.curvature, path.length, problem.params)
         assert outcome == "kept"
         assert cost == pytest.approx(planned, rel=1e-3)

@@ -81,14 +81,17 @@ base from a needle that bends more than the estimate says, but a needle that ben
 a miss to correct later; on the scenes of ``SURE``, with SURE 1, HEDGE 0 missed the limit on
 spheres 0 and 4 (5.35 against 5.27 mN/mm, 3.30 against 3.29), HEDGE 1 on sphere 4 (3.55),
 HEDGE 0.5 on none."""
-SMALL_MISS = 0.5
-"""mm: with the filter, a predicted miss no larger is corrected only where that keeps every
-piece within the plan's own bottleneck (the first cap); otherwise it is left. A small miss
-late costs the most: 0.07 mm corrected 7 mm before the target bends the last pieces by about
-2 e / L^2 = 0.003 /mm, some 0.7 mN/mm under their load. On the 24 sphere risk plans of
-``scripts/bench_risk.py`` (20 paired runs each) the median peak exceeded the limit
-max(1.3 x, +0.5 mN/mm) of the plan's bottleneck on 9 scenes without this rule, on 7 with it,
-for a target error median / q90 over all runs of 0.27 / 0.41 mm instead of 0.25 / 0.39."""
+SMALL_MISS = 1.0
+"""mm: with the filter, a predicted miss no larger (the issue's q90 accuracy) is corrected only
+where that keeps every piece within the plan's own bottleneck (the first cap); otherwise it is
+left. A small miss late costs the most: 0.07 mm corrected 7 mm before the target bends the
+last pieces by about 2 e / L^2 = 0.003 /mm, some 0.7 mN/mm under their load, and a miss left
+at 0.5 mm that grows to 0.6 is then corrected later still. On the 26 risk plans of a
+``scripts/bench_risk.py`` run (24 sphere scenes, the lung phantom, the chest CT; 20 paired runs
+each) the median peak exceeded the limit max(1.3 x, +0.5 mN/mm) of the plan's bottleneck on
+9 scenes without this rule, on 5 with 0.5 mm, 4 with 0.7 or 0.85, 2 with 1.0 and 1 with 1.2;
+the target error median / q90 over all runs 0.25 / 0.39, 0.27 / 0.41, 0.28 / 0.52-0.59, 0.28 /
+0.61 and 0.30 / 0.75 mm, the worst scene's median 0.34-0.48 mm up to 1.0 and 0.72 at 1.2."""
 ESTIMATORS = ("window", "filter")
 
 
