@@ -46,7 +46,7 @@ from needle_ompl.simulation.correction_bound import run_bound  # noqa: E402
 from needle_ompl.simulation.needle import Uncertainty  # noqa: E402
 from needle_ompl.simulation.outcome import outcome  # noqa: E402
 from needle_ompl.simulation.plant import SimulatedNeedle, run_streams  # noqa: E402
-from needle_ompl.simulation.sensing import as_received  # noqa: E402
+from needle_ompl.simulation.run import drive  # noqa: E402
 from needle_ompl.studies.simulations import seed_of  # noqa: E402
 from needle_ompl.viz.figures import save  # noqa: E402
 
@@ -62,10 +62,8 @@ class TrueStateController(Controller):
         self.needle = needle
 
     def _update_estimate(self) -> bool:
-        kf = self.filter
-        kf.p, kf.R, kf.factor = self.needle.p.copy(), self.needle.R.copy(), self.needle.factor
-        kf.phi_offset = self.needle.phi_true - self.needle.phi_cmd
-        kf.P = np.eye(8) * 1e-14
+        n = self.needle
+        self.filter.assume(n.p, n.R, n.factor, n.phi_true - n.phi_cmd)
         return super()._update_estimate()
 
 
@@ -83,9 +81,7 @@ def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) 
     else:
         ctl = Controller(problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True, estimator=loop),
                          streams.replanner)
-    while (cmd := ctl.command()) is not None:
-        needle.execute(cmd)
-        ctl.observe(as_received(*needle.read()))
+    drive(ctl, needle)
     _, m = outcome(problem, needle.path(), shear=False)
     times = [r.time for r in ctl.replans]
     return {"peak": m["peak_force"], "error": m["target_error"], "contact": m["contact"],

@@ -88,9 +88,7 @@ def uncertainty_of(values: Mapping[str, Any]):
 def check_noise(values: Mapping[str, Any]) -> None:
     """One-line InputError naming the first noise option (of ``values``, e.g. ``vars(args)``) that
     is not a number >= 0 (:meth:`needle_ompl.simulation.needle.Uncertainty.check`)."""
-    from ..simulation.needle import Uncertainty
-
-    Uncertainty(*(values[name] for name in NOISE_FLAGS)).check()
+    uncertainty_of(values).check()
 
 
 def loop_of(execution: Mapping[str, Any]):

@@ -349,13 +349,19 @@ class Controller(LocalCorrection):
         self.pb, self.Rb = pe, Re
         return False
 
+    def _predicted_miss(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The filter's predicted miss of the rest of the plan (its pieces in frame ``R``) at the
+        target, the miss's covariance and the predicted end frame (:meth:`.TipFilter.miss`)."""
+        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, R, bevel_angle)
+        current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
+        m, S, (_, Re) = self.filter.miss(b, ell, current, self.target)
+        return m, S, Re
+
     def _sure_target(self) -> tuple[bool, np.ndarray]:
         """Whether the filter is sure the rest of the plan misses the target (by more than SURE
         standard deviations of the predicted miss), and the point to aim at: the target moved
         across the predicted end tangent by the unsure part of the miss (SURE sigmas along it)."""
-        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, self.Rb, bevel_angle)
-        current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
-        m, S, (_, Re) = self.filter.miss(b, ell, current, self.target)
+        m, S, Re = self._predicted_miss(self.Rb)
         d = math.sqrt(float(m @ np.linalg.solve(S + 1e-12 * np.eye(2), m)))
         self.miss_size = float(np.linalg.norm(m))  # for SMALL_MISS
         keep = max(SURE / d, AIM / max(float(np.linalg.norm(m)), 1e-12)) if d > 0.0 else 1.0

@@ -38,13 +38,11 @@ import numpy as np
 
 from ..path import NeedlePath
 from ..problem import NeedleProblem
-from .arcs import bevel_angle
 from .controller import LOCAL_REPLAN_EVERY, Controller, Loop, Replan
-from .correction import PIECE, pieces
 from .needle import Uncertainty
 from .outcome import outcome
 from .plant import SimulatedNeedle, run_streams
-from .sensing import as_received
+from .run import drive
 
 BOUND_CAPS = tuple(1.0 + 0.02 * k for k in range(101)) + (math.inf,)
 """Bottleneck caps (x the plan's) the bound's correction climbs: 1 to 3 in steps of 0.02."""
@@ -76,33 +74,23 @@ class _OneCorrection(Controller):
         self.factor = self.needle.factor
 
     def _truth(self) -> None:
-        kf = self.filter
-        kf.p, kf.R, kf.factor = self.needle.p.copy(), self.needle.R.copy(), self.needle.factor
-        kf.phi_offset = self.needle.phi_true - self.needle.phi_cmd
-        kf.P = np.eye(8) * 1e-14
-        self.pb, self.Rb, self.factor = kf.p.copy(), kf.R.copy(), kf.factor
+        n = self.needle
+        self.filter.assume(n.p, n.R, n.factor, n.phi_true - n.phi_cmd)
+        self.pb, self.Rb, self.factor = n.p.copy(), n.R.copy(), n.factor
 
     def _update_estimate(self) -> bool:
         self._truth()
         return False
 
-    def _miss(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The filter's predicted miss of the rest of the plan, its covariance and end frame."""
-        kf = self.filter
-        b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, kf.R, bevel_angle)
-        current = max(1, math.ceil(self.left / PIECE - 1e-9)) if self.started else 0
-        m, S, (_, Re) = kf.miss(b, ell, current, self.target)
-        return m, S, Re
-
     def _replan(self) -> None:
-        _, S, _ = self._miss()  # what the readings know, before the truth replaces them
+        _, S, _ = self._predicted_miss(self.filter.R)  # what the readings know, before the truth
         self.miss_sd[self.depth] = math.sqrt(max(float(np.linalg.eigvalsh(S)[-1]), 0.0))
         if self.at is None:
             return
         self.next_replan = math.inf
         planned = (self.pb, self.Rb)
         self._truth()
-        m, _, Re = self._miss()
+        m, _, Re = self._predicted_miss(self.filter.R)
         size = float(np.linalg.norm(m))
         if size <= self.aim:
             self.replans.append(Replan(self.depth, 0.0, "on plan"))
@@ -137,9 +125,7 @@ def trial(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, seed: int, a
     needle = SimulatedNeedle(problem.scene, plan.start_position, plan.start_rotation, u, streams.needle,
                              streams.sensor)
     ctl = _OneCorrection(needle, problem, plan, u, at, aim, every, streams.replanner)
-    while (cmd := ctl.command()) is not None:
-        needle.execute(cmd)
-        ctl.observe(as_received(*needle.read()))
+    drive(ctl, needle)
     _, m = outcome(problem, needle.path(), shear=False)
     result = ctl.replans[0].outcome if at is not None and ctl.replans else "uncorrected"
     return Trial(at, aim, result, float(m["peak_force"]), float(m["target_error"]), ctl.miss_sd)

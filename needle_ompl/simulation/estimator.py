@@ -140,6 +140,13 @@ class TipFilter:
         self.factor = float(np.clip(self.factor + df, *FACTOR_RANGE))
         self.phi_offset += float(dphi)
 
+    def assume(self, p: np.ndarray, R: np.ndarray, factor: float, phi_offset: float) -> None:
+        """Take a known state (tip frame, factor, bevel offset) as the estimate, with no
+        uncertainty left (what perfect readings would give: the references and bounds of
+        ``scripts/bench_estimator.py``)."""
+        self.p, self.R, self.factor, self.phi_offset = p.copy(), R.copy(), factor, phi_offset
+        self.P = np.eye(8) * 1e-14
+
     @property
     def factor_sd(self) -> float:
         return math.sqrt(self.P[6, 6])

@@ -10,7 +10,7 @@ rotation lands at the commanded bevel angle plus N(0, phi_sd^2), held until the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -30,10 +30,10 @@ class Uncertainty:
     def check(self) -> None:
         """One-line InputError naming the option (``--kappa-sd`` for ``kappa_sd``, ...) of the
         first value that is not a number >= 0."""
-        for name in ("kappa_sd", "kappa_noise", "phi_sd", "sensor_sd"):
-            v = getattr(self, name)
+        for f in fields(self):
+            v = getattr(self, f.name)
             if not (math.isfinite(v) and v >= 0):
-                raise InputError("--" + name.replace("_", "-"), "", f"must be a number >= 0, got {v}")
+                raise InputError("--" + f.name.replace("_", "-"), "", f"must be a number >= 0, got {v}")
 
 
 class TrueNeedle:

@@ -39,8 +39,14 @@ def simulate(problem: NeedleProblem, plan: NeedlePath, u: Uncertainty, loop: Loo
     needle = SimulatedNeedle(problem.scene, plan.start_position, plan.start_rotation, u, streams.needle,
                              streams.sensor)
     controller = Controller(problem, plan, u, loop, streams.replanner)
+    drive(controller, needle)
+    return Execution(needle.path(), needle.factor, needle.kappa_max, controller.replans, controller.factor,
+                     controller.stopped)
+
+
+def drive(controller: Controller, needle: SimulatedNeedle) -> None:
+    """Run ``controller`` on the simulated ``needle`` to the end of the insertion: each command
+    executed, the tip read and observed as received (module docstring)."""
     while (cmd := controller.command()) is not None:
         needle.execute(cmd)
         controller.observe(as_received(*needle.read()))
-    return Execution(needle.path(), needle.factor, needle.kappa_max, controller.replans, controller.factor,
-                     controller.stopped)
