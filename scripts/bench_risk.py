@@ -80,6 +80,14 @@ def simulate(folder: Path, scene: str, args, cost: str, envs: int, budget: float
     return [r for r in load_simulation(folder)[1] if r.get("planned")]
 
 
+def plans_of(source: Path, folder: Path) -> None:
+    """Give the simulation ``folder`` the plans of ``source`` (once), so it executes the very
+    same plans."""
+    if not (folder / "plans").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(source / "plans", folder / "plans")
+
+
 def fitted_shear(out: Path) -> params_mod.ForceParams:
     """The shear distribution fitted to 35 synthetic bench runs of the scenes' model."""
     fit = out / "shear_fit.json"
@@ -165,9 +173,7 @@ def frontier(out: Path, risk_folder: Path, args, envs: int, shear) -> list[dict]
     rows = []
     for every in FRONTIER:
         folder = out / "frontier" / f"every_{every:g}"
-        if not (folder / "plans").exists():
-            folder.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copytree(risk_folder / "plans", folder / "plans")
+        plans_of(risk_folder, folder)
         recs = simulate(folder, "spheres", args, "risk", envs, args.time, ("--replan-every", str(every)))
         s = arm_stats(recs, shear)
         s.update({"replan_every": every, "default": every == 10.0})
@@ -221,8 +227,8 @@ def main() -> None:
         recs = {}
         for arm in ARMS:
             folder = out / name.replace(" ", "_") / arm
-            if arm == "window" and not (folder / "plans").exists():  # the risk arm's plans
-                shutil.copytree(out / name.replace(" ", "_") / "risk" / "plans", folder / "plans")
+            if arm == "window":
+                plans_of(folder.with_name("risk"), folder)
             recs[arm] = simulate(folder, scene, args, ARM_COST[arm], envs, budget, ARM_LOOP[arm])
         keep = sorted(set.intersection(*({r["scene"] for r in v} for v in recs.values())))[: args.scenes]
         groups[name] = {arm: [r for r in v if r["scene"] in keep] for arm, v in recs.items()}
@@ -272,10 +278,10 @@ def main() -> None:
                      + (f"; over: {', '.join(over)}" if over else ""))
     lines += ["", "| scene | plan bottleneck | limit | executed peak median: risk / window (same plans) | "
               "within: risk / window |", "|---|---|---|---|---|"]
-    for x, w in zip(limits["risk"], limits["window"], strict=True):
+    for x, win in zip(limits["risk"], limits["window"], strict=True):
         lines.append(f"| {x['group']} {x['scene']} | {x['bottleneck']:.2f} | {x['limit']:.2f} | "
-                     f"{x['peak_median']:.2f} / {w['peak_median']:.2f} | "
-                     f"{'yes' if x['within'] else '**no**'} / {'yes' if w['within'] else 'no'} |")
+                     f"{x['peak_median']:.2f} / {win['peak_median']:.2f} | "
+                     f"{'yes' if x['within'] else '**no**'} / {'yes' if win['within'] else 'no'} |")
     lines += ["",
               "| scene | risk wall (s) | CVaR90 risk / simulate | P(damage) risk / simulate |",
               "|---|---|---|---|"]
