@@ -1,8 +1,8 @@
 """Benchmark: the closed loop's estimator, the window fit against the Kalman filter, over the
-sensor's noise, with a reference that knows the curvature factor.
+sensor's noise, with references that know the state and the frontier's single-correction bound.
 
     .venv/bin/python scripts/bench_estimator.py PLANS_DIR [--scenes 0 2 3] [--runs 12]
-        [--sd 0.1 0.3 0.5] [--out out/bench_estimator]
+        [--sd 0.1 0.3 0.5] [--accuracy 0.1 0.2 0.3 0.5 0.75 1] [--out out/bench_estimator]
 
 PLANS_DIR holds ``scene_<i>.json``, plans of the sphere scene i (a ``simulate spheres --cost
 risk`` folder's ``plans/``). Noise ``--kappa-sd 0.15 --kappa-noise 0.1 --phi-sd 0.05`` and
