@@ -187,6 +187,8 @@ class RGRRT(ob.Planner):
         free_root = prob.free_target_direction
         cone = prob.target_cone
         while True:
+            if self.attempt_iterations >= self.limit:  # before the next batch: a run that ends
+                self._restart()  # here keeps the tree it grew (what --tree shows)
             threshold = prob.threshold.value
             for _ in range(256):
                 if self._k >= self._samples.shape[0]:
@@ -231,8 +233,6 @@ class RGRRT(ob.Planner):
                 if connect:
                     self.attempt_iterations = 0
                     return self._solution(j)
-            if self.attempt_iterations >= self.limit:
-                self._restart()
             if ptc.eval():
                 return None
 
