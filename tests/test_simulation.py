@@ -401,16 +401,16 @@ def _replanned_at(problem, path, offset: float, depth: float = 60.0):
 
 
 @pytest.mark.parametrize("offset", [0.4, 1.5])
-def test_a_small_sure_miss_is_left_when_its_correction_would_pass_the_first_cap(sphere_case, monkeypatch,
-                                                                               offset):
+def test_a_small_sure_miss_is_left_when_its_correction_would_pass_its_caps(sphere_case, monkeypatch,
+                                                                           offset):
     """SMALL_MISS: a certain predicted miss of 0.4 mm at 100 mm whose correction cannot keep
-    within the first cap (here 0.5 x the plan's bottleneck) is left: the loop keeps its plan,
+    within SMALL_MISS_CAPS (here 0.5 x the plan's bottleneck) is left: the loop keeps its plan,
     whose cost by the force model is the plan's, where the loop without the rule corrects it;
     a 1.5 mm miss (over SMALL_MISS) is corrected either way, alike."""
     _, problem, path = sphere_case
     small = offset < controller_module.SMALL_MISS
     monkeypatch.setattr(controller_module, "HEDGE", 0.0)
-    monkeypatch.setattr(controller_module, "CAPS", (0.5, *controller_module.CAPS))
+    monkeypatch.setattr(controller_module, "SMALL_MISS_CAPS", (0.5,))
     outcome, cost = _replanned_at(problem, path, offset, 100.0)
     monkeypatch.setattr(controller_module, "SMALL_MISS", 0.0)
     outcome_without, cost_without = _replanned_at(problem, path, offset, 100.0)

@@ -35,7 +35,7 @@ from . import defaults
 from .arcs import Arc, arc_apply, arcs_of_path, bevel_angle, same_angle
 from .correction import PIECE, pieces
 from .estimator import TipFilter
-from .local_correction import CAPS, LocalCorrection
+from .local_correction import LocalCorrection
 from .needle import Uncertainty
 from .replanner import Prefix, Replanner
 from .sensing import WINDOW, angle_between, fit_factor, fit_tip, model_sd, trace
@@ -83,8 +83,8 @@ spheres 0 and 4 (5.35 against 5.27 mN/mm, 3.30 against 3.29), HEDGE 1 on sphere 
 HEDGE 0.5 on none."""
 SMALL_MISS = 1.0
 """mm: with the filter, a predicted miss no larger (the issue's q90 accuracy) is corrected only
-where that keeps every piece within the plan's own bottleneck (the first cap); otherwise it is
-left. A small miss late costs the most: 0.07 mm corrected 7 mm before the target bends the
+where that keeps every piece within ``SMALL_MISS_CAPS`` of the plan's own bottleneck; otherwise
+it is left. A small miss late costs the most: 0.07 mm corrected 7 mm before the target bends the
 last pieces by about 2 e / L^2 = 0.003 /mm, some 0.7 mN/mm under their load, and a miss left
 at 0.5 mm that grows to 0.6 is then corrected later still. On the 26 risk plans of a
 ``scripts/bench_risk.py`` run (24 sphere scenes, the lung phantom, the chest CT; 20 paired runs
@@ -92,6 +92,14 @@ each) the median peak exceeded the limit max(1.3 x, +0.5 mN/mm) of the plan's bo
 9 scenes without this rule, on 5 with 0.5 mm, 4 with 0.7 or 0.85, 2 with 1.0 and 1 with 1.2;
 the target error median / q90 over all runs 0.25 / 0.39, 0.27 / 0.41, 0.28 / 0.52-0.59, 0.28 /
 0.61 and 0.30 / 0.75 mm, the worst scene's median 0.34-0.48 mm up to 1.0 and 0.72 at 1.2."""
+SMALL_MISS_CAPS = (1.0, 1.05)
+"""The caps (x the plan's bottleneck) within which a small miss (``SMALL_MISS``) is corrected.
+The correction's loads are the force model's (:func:`.correction.loads`), so a cap of 1 is the
+plan's own bottleneck, which a plan that presses it along most of its shaft leaves almost no
+room under; 1.05 lets a small miss bend the rest a little more. On the 26 risk plans of
+``SMALL_MISS`` (runs 20-59, not those of the bench) (1, 1.05) instead of (1,) gave a target error
+median / q90 of 0.29 / 0.67 mm instead of 0.33 / 0.76, the worst scene's median 0.38 instead of
+0.49, and every scene's median peak within the limit with either."""
 ESTIMATORS = ("window", "filter")
 
 
@@ -390,7 +398,7 @@ class Controller(LocalCorrection):
             return
         pe, Re = self.pb, self.Rb
         if self.filter is not None and not moved and self.miss_size <= SMALL_MISS:
-            local = self._local_correction(pe, Re, planned, target, CAPS[:1])
+            local = self._local_correction(pe, Re, planned, target, SMALL_MISS_CAPS)
             if local is not None and local[1]:
                 self._adopt(local[0], t0, "corrected")
             else:

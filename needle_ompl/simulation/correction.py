@@ -8,19 +8,20 @@ through the target: its offset from the target across the end tangent vanishes (
 along the tangent the controller's stopping rule absorbs what is left, :mod:`.run`), and when
 the scene fixes it, so does the end tangent's component across the arrival direction (2 more).
 Gauss-Newton on the pieces' bend vectors with the minimum-norm step in the metric
-sum_j l_j n_j^2 |db_j|^2, where n_j is the internal force the piece will carry
-(F_p + mu f_c d_j, d_j its distance from the tip at the end of the insertion): f_perp =
-kappa n, so the step puts its curvature where the shaft is least loaded, late in the
-insertion. A piece whose |b| would pass its limit is held at it: the reachable
-curvature, and with a bottleneck cap C the curvature C / n_j at which the piece's f_perp would
-reach C (the caller tries rising caps, so a correction first tries to stay within the plan's own
-bottleneck).
+sum_j l_j n_j^2 |db_j|^2, where n_j is the internal force the piece will carry at the end of
+the insertion (the force model's dn/ds = -mu (f_c + kappa n) integrated from the chain's end,
+with the pieces' current curvatures: :func:`needle_ompl.force.proximal_force_scalar`), so the
+step puts its curvature where the shaft is least loaded, late in the insertion. A piece whose
+|b| would pass its limit is held at it: the reachable curvature, and with a bottleneck cap C
+the curvature at which the piece's f_perp = kappa n at its proximal end would reach C (the
+loads are recomputed every step; the caller tries rising caps, so a correction first tries to
+stay within the plan's own bottleneck).
 The correction is accepted when the end meets the target within ``TOLERANCE`` (and the
 direction within the target cone) after at most ``ITERATIONS`` steps; the caller checks it for
 collisions and costs it. The same solve rejoins the plan instead of ending at the target: the
 chain is then the pieces up to a point of the plan ahead, whose position and tangent stand in
-for the target and the arrival direction, and ``beyond`` adds the rest of the plan to the
-pieces' loads (the caller's fallback when the correction to the target passes an obstacle).
+for the target and the arrival direction, and the rest of the plan's load there is the chain's
+end load (the caller's fallback when the correction to the target passes an obstacle).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import math
 
 import numpy as np
 
+from ..force import proximal_force_scalar
 from ..jit import numba
 from ..planners.rgrrt_tree import backward_arc
 from .arcs import Arc, arc_apply, bend_direction
@@ -104,24 +106,32 @@ def _linearised(p, R, x, ell, target, target_R, fixed):
     return r, J
 
 
+def loads(x: np.ndarray, ell: np.ndarray, n_end: float, mu: float, f_c: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """The internal force (mN) at each piece's proximal end and at its middle, integrated from
+    n = ``n_end`` at the chain's end with the curvatures |x_j| (bend vectors (m, 2))."""
+    kappa = np.hypot(x[:, 0], x[:, 1])
+    proximal, middle = np.empty(ell.size), np.empty(ell.size)
+    n = n_end
+    for j in range(ell.size - 1, -1, -1):
+        middle[j] = proximal_force_scalar(n, float(kappa[j]), float(ell[j]) / 2.0, mu, f_c)
+        n = proximal[j] = proximal_force_scalar(n, float(kappa[j]), float(ell[j]), mu, f_c)
+    return proximal, middle
+
+
 def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target: np.ndarray,
-            target_R: np.ndarray | None, F_p: float, mu_f_c: float, reach: float, cone: float,
-            cap: float = math.inf, beyond: float = 0.0, slack: float = 0.0
-            ) -> tuple[np.ndarray, float, float] | None:
+            target_R: np.ndarray | None, n_end: float, mu: float, f_c: float, reach: float, cone: float,
+            cap: float = math.inf, slack: float = 0.0) -> tuple[np.ndarray, float, float] | None:
     """The best corrected bend vectors within ``reach`` and ``cap``, the end's offset from the
     target across its tangent (the caller accepts it within ``TOLERANCE``) and that offset
     before the correction, or None when no iterate meets the arrival cone (module docstring);
-    ``target_R``: the arrival frame, None when the direction is free; ``F_p``, ``mu_f_c`` (mN,
-    mN/mm) the load's weights; ``beyond`` (mm): plan that follows the chain's end (a chain that
-    rejoins the plan ahead of the tip), which the pieces' loads include. ``slack`` (< ``cone``): an
-    arrival direction off by at most this is left as it is (the step aims the end tangent at the
-    nearest direction within it, not at the arrival direction itself)."""
+    ``target_R``: the arrival frame, None when the direction is free; ``n_end`` (mN) the load at
+    the chain's end (the tip force F_p for a chain that ends at the tip, the rest of the plan's
+    load where a chain rejoins it), ``mu``, ``f_c`` (mN/mm) the force model's. ``slack`` (<
+    ``cone``): an arrival direction off by at most this is left as it is (the step aims the end
+    tangent at the nearest direction within it, not at the arrival direction itself)."""
     if b.shape[0] == 0:
         return None
-    distal = np.cumsum(ell[::-1])[::-1] - ell + beyond
-    n = F_p + mu_f_c * (distal + ell / 2.0)
-    limit = np.minimum(reach, cap / (F_p + mu_f_c * (distal + ell)))
-    w = np.repeat(1.0 / (ell * n * n), 2)
     x = b.ravel().copy()
     held = np.zeros(x.size, bool)
     fixed = target_R is not None
@@ -141,7 +151,8 @@ def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target
             off = float(np.linalg.norm(r[2:]))
             r = r.copy()
             r[2:] *= max(0.0, 1.0 - slack / off) if off > 0.0 else 0.0
-        wk = np.where(held, 0.0, w)
+        _, middle = loads(x.reshape(-1, 2), ell, n_end, mu, f_c)
+        wk = np.where(held, 0.0, np.repeat(1.0 / (ell * middle * middle), 2))
         A = (J * wk) @ J.T
         try:
             step = -wk * (J.T @ np.linalg.solve(A + 1e-12 * np.trace(A) * np.eye(r.size), r))
@@ -150,6 +161,7 @@ def correct(p: np.ndarray, R: np.ndarray, b: np.ndarray, ell: np.ndarray, target
         x = x + step
         k2 = x.reshape(-1, 2)
         norm = np.linalg.norm(k2, axis=1)
+        limit = np.minimum(reach, cap / loads(k2, ell, n_end, mu, f_c)[0])
         over = norm > limit
         if over.any():
             k2[over] *= (limit[over] / norm[over])[:, None]

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from .arcs import Arc, bevel_angle
-from .correction import TOLERANCE, as_arcs, chain_end, correct, pieces
+from .correction import TOLERANCE, as_arcs, chain_end, correct, loads, pieces
 from .replanner import CONE, TARGET_CONE
 
 CAPS = (1.0, 1.15, 1.3, 1.5, 2.0, 2.5, math.inf)
@@ -49,8 +49,9 @@ class LocalCorrection:
         b, ell = pieces(self.arcs, self.left, self.phi_cmd, self.started, Re, bevel_angle)
         arrival = None if self.problem.free_target_direction else self.problem.target_rotation
         partial = None
+        tip = self.problem.params.F_p_norot
         for cap in caps:
-            found = self._correct(pe, Re, b, ell, target, arrival, TARGET_CONE, cap, 0.0)
+            found = self._correct(pe, Re, b, ell, target, arrival, TARGET_CONE, cap, tip)
             if found is not None and found[1] <= TOLERANCE:
                 arcs = self._free(pe, Re, found[0], ell)
                 if arcs is None and np.array_equal(self.aimed, self.target):  # the plan still leads there
@@ -64,13 +65,14 @@ class LocalCorrection:
         arcs = self._free(pe, Re, partial[0], ell)
         return None if arcs is None else (arcs, False)
 
-    def _correct(self, pe, Re, b, ell, target, arrival, cone: float, cap: float, beyond: float):
-        """:func:`.correction.correct` with this run's reach, loads and cap (x the plan's bottleneck)."""
+    def _correct(self, pe, Re, b, ell, target, arrival, cone: float, cap: float, n_end: float):
+        """:func:`.correction.correct` with this run's reach, the non-rotating loads from
+        ``n_end`` (mN) at the chain's end, and the cap (x the plan's bottleneck)."""
         P = self.problem.params
         reach = self.scene.needle.kappa_max * min(1.0, self.factor)
         slack = 0.0 if self.filter is None else DIRECTION_SLACK * math.sin(cone)
-        return correct(pe, Re, b, ell, target, arrival, P.F_p_norot, P.mu_norot * P.f_c, reach,
-                       math.sin(cone), cap * self.plan_cost, beyond, slack)
+        return correct(pe, Re, b, ell, target, arrival, n_end, P.mu_norot, P.f_c, reach,
+                       math.sin(cone), cap * self.plan_cost, slack)
 
     def _free(self, pe: np.ndarray, Re: np.ndarray, b: np.ndarray, ell: np.ndarray) -> list[Arc] | None:
         """The pieces as arcs if they keep CORRECTION_CLEARANCE of the clearance from obstacles."""
@@ -91,9 +93,11 @@ class LocalCorrection:
         p0, R0 = planned
         b0, _ = pieces(self.arcs, self.left, self.phi_cmd, self.started, R0, bevel_angle)
         plan_arcs, starts = as_arcs(p0, R0, b0, ell)
+        P = self.problem.params
+        rest_load = loads(b0, ell, P.F_p_norot, P.mu_norot, P.f_c)[0]
         for k in range(len(ell) - 1, 0, -1):
             q, Q = starts[k]
-            found = self._correct(pe, Re, b[:k], ell[:k], q, Q, CONE, cap, float(ell[k:].sum()))
+            found = self._correct(pe, Re, b[:k], ell[:k], q, Q, CONE, cap, float(rest_load[k]))
             if found is None or found[1] > TOLERANCE:
                 continue
             arcs = self._free(pe, Re, found[0], ell[:k])
