@@ -9,12 +9,15 @@ risk`` folder's ``plans/``). Noise ``--kappa-sd 0.15 --kappa-noise 0.1 --phi-sd 
 each ``--sd``; run r of scene i has the seed of ``simulate`` (SeedSequence([0, i, r])), so
 every loop meets the same needle and sensor noise (paired runs). Loops: *window* (today's
 local loop: a window fit per replan, correction to the target every 10 mm), *filter* (the
-filter loop, :class:`needle_ompl.simulation.estimator.TipFilter`), and two references: *true
-state*, the filter loop's decisions taken from the true tip frame and factor at every replan
-(what perfect readings would allow this loop; the future curvature noise stays unknown), and
-*known f*: the plan commanded with the run's true factor and never corrected: its excess over
-the plan's bottleneck is what the per-millimetre curvature noise alone puts on this plan (no
-controller can foresee it), its target error what the needle misses by without correction.
+filter loop, :class:`needle_ompl.simulation.estimator.TipFilter`), and three references:
+*true state*, the filter loop's decisions taken from the true tip frame and factor at every
+replan (what perfect readings would allow this loop; the future curvature noise stays unknown),
+*factor known*, the filter loop told the run's factor before the insertion (a needle calibrated
+in this very tissue; the tip is still estimated from the readings: the filter loop's excess over
+it is what learning the factor while the loaded base goes in costs), and *known f*: the plan
+commanded with the run's true factor and never corrected: its excess over the plan's
+bottleneck is what the per-millimetre curvature noise alone puts on this plan (no controller
+can foresee it), its target error what the needle misses by without correction.
 And the frontier's *bound* (:mod:`needle_ompl.simulation.correction_bound`), per run and
 accuracy ``--accuracy`` a: the cheapest single correction that meets the target within a from
 the true state, at a depth where the readings know the miss to a.
@@ -50,7 +53,7 @@ from needle_ompl.simulation.run import drive  # noqa: E402
 from needle_ompl.studies.simulations import seed_of  # noqa: E402
 from needle_ompl.viz.figures import save  # noqa: E402
 
-LOOPS = ("window", "filter", "true state", "known f")
+LOOPS = ("window", "filter", "true state", "factor known", "known f")
 
 
 class TrueStateController(Controller):
@@ -75,6 +78,11 @@ def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) 
     if loop == "known f":
         ctl = Controller(problem, plan, u, Loop(open_loop=True), streams.replanner)
         ctl.factor = needle.factor
+    elif loop == "factor known":
+        ctl = Controller(problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True, estimator="filter"),
+                         streams.replanner)
+        ctl.filter.assume(plan.start_position, plan.start_rotation, needle.factor, 0.0)
+        ctl.factor = needle.factor
     elif loop == "true state":
         ctl = TrueStateController(needle, problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True,
                                                                  estimator="filter"), streams.replanner)
@@ -97,7 +105,8 @@ def figure(rows: list[dict], bounds: list[dict], base: Path) -> None:
 
     sds = sorted({r["sd"] for r in rows})
     fig, axes = plt.subplots(1, len(sds), figsize=(4.2 * len(sds), 4.0), sharey=True, squeeze=False)
-    colours = {"window": "#b5482a", "filter": "#2a7f62", "true state": "#3b5fa8", "known f": "#777777"}
+    colours = {"window": "#b5482a", "filter": "#2a7f62", "true state": "#3b5fa8",
+               "factor known": "#8a5fb5", "known f": "#777777"}
     for ax, sd in zip(axes[0], sds, strict=True):
         for loop in LOOPS:
             r = next(x for x in rows if x["sd"] == sd and x["loop"] == loop)

@@ -12,7 +12,9 @@ tree replanning every 2 mm), risk (``--cost risk``: force plans ranked by execut
 correction every 10 mm with the Kalman filter), window (the risk arm's plans executed by the
 earlier local loop, ``--estimator window``: the estimator's baseline) and length. Per scene,
 the risk and window arms' median executed peak against the limit max(1.3 x the plan's
-bottleneck, bottleneck + 0.5 mN/mm). Then:
+bottleneck, bottleneck + 0.5 mN/mm), and beside them the reference *factor known*: the risk
+arm's loop on its plans and seeds, told each run's curvature factor before the insertion
+(``scripts/bench_estimator.py``; what the factor the loop learns from its readings costs). Then:
 
 - P(damage): a shear threshold distribution fitted (``fit --method shear-probability``) to 35
   SYNTHETIC gel-bench runs of the scenes' force model (threshold log-sd 0.15), applied to every
@@ -42,9 +44,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench_estimator import execute  # noqa: E402
+
 from needle_ompl import params as params_mod  # noqa: E402
+from needle_ompl.path import from_dict, read_json  # noqa: E402
+from needle_ompl.problem import NeedleProblem  # noqa: E402
 from needle_ompl.simulation.risk import cvar  # noqa: E402
-from needle_ompl.studies.simulations import load_simulation  # noqa: E402
+from needle_ompl.studies.simulations import load_simulation, plan_file, run_seed, scene_of  # noqa: E402
 from needle_ompl.viz.figures import save  # noqa: E402
 from needle_ompl.viz.simulation_figures import distribution_figure  # noqa: E402
 
@@ -127,6 +133,26 @@ def peak_limits(recs: list[dict]) -> list[dict]:
         out.append({"scene": i, "bottleneck": b, "peak_median": peak, "limit": limit,
                     "within": peak <= limit})
     return out
+
+
+def factor_known(folder: Path, scenes: list[int], runs: int) -> dict[int, float]:
+    """Per scene: the median executed peak of the simulation ``folder``'s plans under the filter
+    loop told each run's factor before the insertion (the same seeds as its runs); kept in
+    ``folder/factor_known.json``, which a rerun reads."""
+    cache = folder / "factor_known.json"
+    done = {int(k): v for k, v in json.loads(cache.read_text()).items()} if cache.exists() else {}
+    sim, _ = load_simulation(folder)
+    u = sim.uncertainty()
+    for i in scenes:
+        if i in done:
+            continue
+        scene = scene_of(sim, i)
+        plan = from_dict(read_json(plan_file(folder, i)), str(plan_file(folder, i)), scene.needle.kappa_max)
+        problem = NeedleProblem(scene, "force")
+        done[i] = float(np.median([execute(problem, plan, u, "factor known", run_seed(sim, i, r))["peak"]
+                                   for r in range(runs)]))
+        cache.write_text(json.dumps(done) + "\n")
+    return {i: done[i] for i in scenes}
 
 
 def per_scene_cvar_ratio(risk: list[dict], force: list[dict]) -> list[float]:
@@ -236,14 +262,19 @@ def main() -> None:
     lines = ["| scenes | objective | runs | target error median / q90 (mm) | contact runs | peak f_perp "
              "median / q90 / CVaR90 (mN/mm) | executed peak / plan bottleneck (median) | P(damage) | "
              "replan Hz per run (median) |", "|---|---|---|---|---|---|---|---|---|"]
-    ratios, window_ratios, limits = [], [], {"risk": [], "window": []}
+    ratios, window_ratios, limits = [], [], {"risk": [], "window": [], "factor known": []}
     for name, g in groups.items():
         n = len({r["scene"] for r in g["force"]})
         report["groups"][name] = {arm: arm_stats(v, shear) for arm, v in g.items()}
         ratios += per_scene_cvar_ratio(g["risk"], g["force"])
         window_ratios += per_scene_cvar_ratio(g["window"], g["force"])
-        for arm in limits:
+        for arm in ("risk", "window"):
             limits[arm] += [{"group": name, **x} for x in peak_limits(g[arm])]
+        known = factor_known(out / name.replace(" ", "_") / "risk", sorted({r["scene"] for r in g["risk"]}),
+                             args.runs)
+        limits["factor known"] += [{**x, "peak_median": known[x["scene"]],
+                                    "within": known[x["scene"]] <= x["limit"]}
+                                   for x in limits["risk"] if x["group"] == name]
         for arm in ARMS:
             s = report["groups"][name][arm]
             hz = "-" if s["replan_hz"] is None else f"{s['replan_hz']:.0f}"
@@ -276,12 +307,13 @@ def main() -> None:
         lines.append(f"{arm}: executed peak median within max(1.3 x, +0.5 mN/mm) of the plan's bottleneck "
                      f"on {sum(x['within'] for x in rows)} of {len(rows)} scenes"
                      + (f"; over: {', '.join(over)}" if over else ""))
-    lines += ["", "| scene | plan bottleneck | limit | executed peak median: risk / window (same plans) | "
-              "within: risk / window |", "|---|---|---|---|---|"]
-    for x, win in zip(limits["risk"], limits["window"], strict=True):
+    lines += ["", "| scene | plan bottleneck | limit | executed peak median: risk / window / factor known "
+              "(same plans) | within: risk / window / factor known |", "|---|---|---|---|---|"]
+    for x, win, known in zip(limits["risk"], limits["window"], limits["factor known"], strict=True):
         lines.append(f"| {x['group']} {x['scene']} | {x['bottleneck']:.2f} | {x['limit']:.2f} | "
-                     f"{x['peak_median']:.2f} / {win['peak_median']:.2f} | "
-                     f"{'yes' if x['within'] else '**no**'} / {'yes' if win['within'] else 'no'} |")
+                     f"{x['peak_median']:.2f} / {win['peak_median']:.2f} / {known['peak_median']:.2f} | "
+                     f"{'yes' if x['within'] else '**no**'} / {'yes' if win['within'] else 'no'} / "
+                     f"{'yes' if known['within'] else 'no'} |")
     lines += ["",
               "| scene | risk wall (s) | CVaR90 risk / simulate | P(damage) risk / simulate |",
               "|---|---|---|---|"]
