@@ -18,6 +18,7 @@ from scipy.stats import lognorm, norm
 from needle_ompl import params
 from needle_ompl.cli import main
 from needle_ompl.commands.noise_options import describe as describe_execution
+from needle_ompl.simulation import risk_plan
 from needle_ompl.simulation.risk import BLOCK_KEYS, KEYS, cvar, statistics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,6 +40,26 @@ def test_cvar_is_the_mean_of_the_worst_tail(alpha):
         v = rng.lognormal(2.0, 0.4, n)
         worst = np.sort(v)[n - max(1, round((1 - alpha) * n + 0.4999999)):]
         assert cvar(v, alpha) == pytest.approx(worst.mean(), rel=1e-12)
+
+
+def test_a_candidate_replaces_the_best_nominal_plan_only_on_a_sure_lead(monkeypatch):
+    """pick: a candidate lower on every run replaces candidate 0; one lower only on its single
+    worst run has the lower CVaR90 of 16 runs (the mean of the worst 2) but leads only in the
+    resamples that draw that run, 1 - (15/16)^16 = 64 % of them, short of SURE_LEAD (90 %);
+    identical candidates keep candidate 0."""
+    rng = np.random.default_rng(3)
+    base = rng.uniform(3.0, 6.0, 16)
+    assert risk_plan.pick([base, base - 0.5], 0.9, np.random.default_rng(0)) == 1
+    assert risk_plan.pick([base, base.copy()], 0.9, np.random.default_rng(0)) == 0
+    tail = base.copy()
+    tail[np.argmax(tail)] -= 0.1
+    assert cvar(tail) < cvar(base)
+    assert risk_plan.pick([base, tail], 0.9, np.random.default_rng(0)) == 0
+    runs = np.random.default_rng(0).integers(0, 16, size=(risk_plan.BOOTSTRAP, 16))
+    drawn = np.mean([(r == np.argmax(base)).any() for r in runs])
+    assert drawn == pytest.approx(1 - (15 / 16) ** 16, abs=0.05)
+    monkeypatch.setattr(risk_plan, "SURE_LEAD", drawn - 0.02)
+    assert risk_plan.pick([base, tail], 0.9, np.random.default_rng(0)) == 1
 
 
 def test_statistics_against_numpy_and_the_log_normal_cdf():
