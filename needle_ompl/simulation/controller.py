@@ -88,10 +88,11 @@ it is left. A small miss late costs the most: 0.07 mm corrected 7 mm before the 
 last pieces by about 2 e / L^2 = 0.003 /mm, some 0.7 mN/mm under their load, and a miss left
 at 0.5 mm that grows to 0.6 is then corrected later still. On the 26 risk plans of a
 ``scripts/bench_risk.py`` run (24 sphere scenes, the lung phantom, the chest CT; 20 paired runs
-each) the median peak exceeded the limit max(1.3 x, +0.5 mN/mm) of the plan's bottleneck on
-9 scenes without this rule, on 5 with 0.5 mm, 4 with 0.7 or 0.85, 2 with 1.0 and 1 with 1.2;
-the target error median / q90 over all runs 0.25 / 0.39, 0.27 / 0.41, 0.28 / 0.52-0.59, 0.28 /
-0.61 and 0.30 / 0.75 mm, the worst scene's median 0.34-0.48 mm up to 1.0 and 0.72 at 1.2."""
+each; the correction's earlier linear loads, the first cap only) the median peak exceeded the
+limit max(1.3 x, +0.5 mN/mm) of the plan's bottleneck on 9 scenes without this rule, on 5 with
+0.5 mm, 4 with 0.7 or 0.85, 2 with 1.0 and 1 with 1.2; the target error median / q90 over all
+runs 0.25 / 0.39, 0.27 / 0.41, 0.28 / 0.52-0.59, 0.28 / 0.61 and 0.30 / 0.75 mm, the worst
+scene's median 0.34-0.48 mm up to 1.0 and 0.72 at 1.2."""
 SMALL_MISS_CAPS = (1.0, 1.05)
 """The caps (x the plan's bottleneck) within which a small miss (``SMALL_MISS``) is corrected.
 The correction's loads are the force model's (:func:`.correction.loads`), so a cap of 1 is the
