@@ -12,9 +12,11 @@ tree replanning every 2 mm), risk (``--cost risk``: force plans ranked by execut
 correction every 10 mm with the Kalman filter), window (the risk arm's plans executed by the
 earlier local loop, ``--estimator window``: the estimator's baseline) and length. Per scene,
 the risk and window arms' median executed peak against the limit max(1.3 x the plan's
-bottleneck, bottleneck + 0.5 mN/mm), and beside them the reference *factor known*: the risk
-arm's loop on its plans and seeds, told each run's curvature factor before the insertion
-(``scripts/bench_estimator.py``; what the factor the loop learns from its readings costs). Then:
+bottleneck, bottleneck + 0.5 mN/mm), and beside them, on the risk arm's plans, two references
+(``scripts/bench_estimator.py``'s loops): *factor known*, the risk arm's loop on its seeds told
+each run's curvature factor before the insertion (what learning the factor from the readings
+costs), and *held-out runs*, the risk arm's loop on twice as many runs after the bench's (runs
+20-59 of 20: how far a 20-run median moves on the seeds alone). Then:
 
 - P(damage): a shear threshold distribution fitted (``fit --method shear-probability``) to 35
   SYNTHETIC gel-bench runs of the scenes' force model (threshold log-sd 0.15), applied to every
@@ -135,12 +137,20 @@ def peak_limits(recs: list[dict]) -> list[dict]:
     return out
 
 
-def factor_known(folder: Path, scenes: list[int], runs: int) -> dict[int, float]:
-    """Per scene: the median executed peak of the simulation ``folder``'s plans under the filter
-    loop told each run's factor before the insertion (the same seeds as its runs); kept in
-    ``folder/factor_known.json``, which a rerun reads."""
-    cache = folder / "factor_known.json"
-    done = {int(k): v for k, v in json.loads(cache.read_text()).items()} if cache.exists() else {}
+REFERENCES = {"factor known": ("factor known", False), "held-out runs": ("filter", True)}
+"""Per-scene references beside the risk arm, on its plans: (bench_estimator's loop, held out):
+the bench's ``--runs`` runs, or held out: twice as many after them (runs 20-59 of 20)."""
+
+
+def reference_medians(folder: Path, scenes: list[int], name: str, runs: int) -> dict[int, float]:
+    """Per scene: the median executed peak of the simulation ``folder``'s plans under the
+    reference ``name`` (``REFERENCES``) with the simulation's run seeds; kept in
+    ``folder/references.json``, which a rerun reads."""
+    loop, held_out = REFERENCES[name]
+    indices = range(runs, 3 * runs) if held_out else range(runs)
+    cache = folder / "references.json"
+    everything = json.loads(cache.read_text()) if cache.exists() else {}
+    done = {int(k): v for k, v in everything.get(name, {}).items()}
     sim, _ = load_simulation(folder)
     u = sim.uncertainty()
     for i in scenes:
@@ -149,9 +159,10 @@ def factor_known(folder: Path, scenes: list[int], runs: int) -> dict[int, float]
         scene = scene_of(sim, i)
         plan = from_dict(read_json(plan_file(folder, i)), str(plan_file(folder, i)), scene.needle.kappa_max)
         problem = NeedleProblem(scene, "force")
-        done[i] = float(np.median([execute(problem, plan, u, "factor known", run_seed(sim, i, r))["peak"]
-                                   for r in range(runs)]))
-        cache.write_text(json.dumps(done) + "\n")
+        done[i] = float(np.median([execute(problem, plan, u, loop, run_seed(sim, i, r))["peak"]
+                                   for r in indices]))
+        everything[name] = done
+        cache.write_text(json.dumps(everything) + "\n")
     return {i: done[i] for i in scenes}
 
 
@@ -262,7 +273,7 @@ def main() -> None:
     lines = ["| scenes | objective | runs | target error median / q90 (mm) | contact runs | peak f_perp "
              "median / q90 / CVaR90 (mN/mm) | executed peak / plan bottleneck (median) | P(damage) | "
              "replan Hz per run (median) |", "|---|---|---|---|---|---|---|---|---|"]
-    ratios, window_ratios, limits = [], [], {"risk": [], "window": [], "factor known": []}
+    ratios, window_ratios, limits = [], [], {"risk": [], "window": [], **{k: [] for k in REFERENCES}}
     for name, g in groups.items():
         n = len({r["scene"] for r in g["force"]})
         report["groups"][name] = {arm: arm_stats(v, shear) for arm, v in g.items()}
@@ -270,11 +281,11 @@ def main() -> None:
         window_ratios += per_scene_cvar_ratio(g["window"], g["force"])
         for arm in ("risk", "window"):
             limits[arm] += [{"group": name, **x} for x in peak_limits(g[arm])]
-        known = factor_known(out / name.replace(" ", "_") / "risk", sorted({r["scene"] for r in g["risk"]}),
-                             args.runs)
-        limits["factor known"] += [{**x, "peak_median": known[x["scene"]],
-                                    "within": known[x["scene"]] <= x["limit"]}
-                                   for x in limits["risk"] if x["group"] == name]
+        for ref in REFERENCES:
+            got = reference_medians(out / name.replace(" ", "_") / "risk",
+                                    sorted({r["scene"] for r in g["risk"]}), ref, args.runs)
+            limits[ref] += [{**x, "peak_median": got[x["scene"]], "within": got[x["scene"]] <= x["limit"]}
+                            for x in limits["risk"] if x["group"] == name]
         for arm in ARMS:
             s = report["groups"][name][arm]
             hz = "-" if s["replan_hz"] is None else f"{s['replan_hz']:.0f}"
@@ -307,13 +318,16 @@ def main() -> None:
         lines.append(f"{arm}: executed peak median within max(1.3 x, +0.5 mN/mm) of the plan's bottleneck "
                      f"on {sum(x['within'] for x in rows)} of {len(rows)} scenes"
                      + (f"; over: {', '.join(over)}" if over else ""))
-    lines += ["", "| scene | plan bottleneck | limit | executed peak median: risk / window / factor known "
-              "(same plans) | within: risk / window / factor known |", "|---|---|---|---|---|"]
-    for x, win, known in zip(limits["risk"], limits["window"], limits["factor known"], strict=True):
+    cols = ("risk", "window", *REFERENCES)
+    names = " / ".join(cols)
+    lines += ["", f"| scene | plan bottleneck | limit | executed peak median: {names} (same plans) | "
+              f"within: {names} |", "|---|---|---|---|---|"]
+    for rows in zip(*(limits[c] for c in cols), strict=True):
+        x = rows[0]
         lines.append(f"| {x['group']} {x['scene']} | {x['bottleneck']:.2f} | {x['limit']:.2f} | "
-                     f"{x['peak_median']:.2f} / {win['peak_median']:.2f} / {known['peak_median']:.2f} | "
-                     f"{'yes' if x['within'] else '**no**'} / {'yes' if win['within'] else 'no'} / "
-                     f"{'yes' if known['within'] else 'no'} |")
+                     + " / ".join(f"{r['peak_median']:.2f}" for r in rows) + " | "
+                     + " / ".join(("yes" if r["within"] else "**no**" if c == "risk" else "no")
+                                  for c, r in zip(cols, rows, strict=True)) + " |")
     lines += ["",
               "| scene | risk wall (s) | CVaR90 risk / simulate | P(damage) risk / simulate |",
               "|---|---|---|---|"]
