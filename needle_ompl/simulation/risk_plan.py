@@ -72,8 +72,9 @@ def candidates(result) -> list[NeedlePath]:
 def plan_for_risk(scene, planner: str = "rgrrt", time_budget: float = 10.0, seed: int = 0,
                   epsilon: float = 1e-4, u: Uncertainty = DEFAULT_NOISE, alpha: float = 0.9, **kw):
     """Plan with the force objective, then keep the candidate of least executed CVaR_alpha
-    (module docstring). Returns a :class:`needle_ompl.driver.planning.PlanResult` with objective
-    "risk" and the ranking in ``stats``."""
+    if its lead is sure, else the best nominal plan (module docstring, :func:`pick`). Returns a
+    :class:`needle_ompl.driver.planning.PlanResult` with objective "risk" and the ranking in
+    ``stats``."""
     from ..driver.planning import plan
 
     result = plan(scene, "force", planner, time_budget, seed, epsilon, **kw)
