@@ -49,17 +49,15 @@ def test_a_candidate_replaces_the_best_nominal_plan_only_on_a_sure_lead(monkeypa
     identical candidates keep candidate 0."""
     rng = np.random.default_rng(3)
     base = rng.uniform(3.0, 6.0, 16)
-    assert risk_plan.pick([base, base - 0.5], 0.9, np.random.default_rng(0)) == 1
-    assert risk_plan.pick([base, base.copy()], 0.9, np.random.default_rng(0)) == 0
+    assert risk_plan.pick([base, base - 0.5], 0.9, np.random.default_rng(0)) == (1, 1.0)
+    assert risk_plan.pick([base, base.copy()], 0.9, np.random.default_rng(0)) == (0, None)
     tail = base.copy()
     tail[np.argmax(tail)] -= 0.1
     assert cvar(tail) < cvar(base)
-    assert risk_plan.pick([base, tail], 0.9, np.random.default_rng(0)) == 0
-    runs = np.random.default_rng(0).integers(0, 16, size=(risk_plan.BOOTSTRAP, 16))
-    drawn = np.mean([(r == np.argmax(base)).any() for r in runs])
-    assert drawn == pytest.approx(1 - (15 / 16) ** 16, abs=0.05)
-    monkeypatch.setattr(risk_plan, "SURE_LEAD", drawn - 0.02)
-    assert risk_plan.pick([base, tail], 0.9, np.random.default_rng(0)) == 1
+    index, lead = risk_plan.pick([base, tail], 0.9, np.random.default_rng(0))
+    assert index == 0 and lead == pytest.approx(1 - (15 / 16) ** 16, abs=0.05)
+    monkeypatch.setattr(risk_plan, "SURE_LEAD", lead - 0.02)
+    assert risk_plan.pick([base, tail], 0.9, np.random.default_rng(0))[0] == 1
 
 
 def test_statistics_against_numpy_and_the_log_normal_cdf():
@@ -212,11 +210,15 @@ def test_experiment_takes_the_risk_objective_as_a_third_arm(tmp_path):
     recs = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
     assert sorted(r["objective"] for r in recs) == ["force", "length", "risk"]
     risk = next(r for r in recs if r["objective"] == "risk")
-    ranking = risk["stats"]["ranking"]
-    # the chosen plan is the candidate of least executed CVaR
-    best = min(ranking, key=lambda c: c["cvar"]) if ranking else None
-    if best is not None:
-        assert risk["max_force"] == pytest.approx(best["max_force"], rel=1e-9)
+    ranking, lead = risk["stats"]["ranking"], risk["stats"]["ranking_lead"]
+    # the chosen plan is the candidate of least executed CVaR if its lead over the best nominal
+    # plan (the first) is sure, else the best nominal plan
+    if ranking:
+        least = min(ranking, key=lambda c: c["cvar"])
+        sure = least is ranking[0] or lead >= risk_plan.SURE_LEAD
+        assert (lead is None) == (least is ranking[0])
+        chosen = least if sure else ranking[0]
+        assert risk["max_force"] == pytest.approx(chosen["max_force"], rel=1e-9)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["risk"]["solved"] == 1
 

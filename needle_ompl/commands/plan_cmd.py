@@ -16,7 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene YAML/JSON")
     parser.add_argument("--cost", default="force", metavar="NAME",
                         help="objective: force, the bottleneck shaft force (default), length, the insertion "
-                        "length, risk (the force plan of least executed CVaR under the noise options), or "
+                        "length, risk (the force plan of least executed CVaR under the noise options, when "
+                        "its lead over the best nominal plan is sure), or "
                         "an installed cost plugin (planned by rgrrt, not refined; docs/plugins.md)")
     parser.add_argument("--planner", default="rgrrt",
                         help="inner planner: rgrrt (default), ompl-rrt, ompl-est, ompl-kpiece")

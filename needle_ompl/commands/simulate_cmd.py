@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--envs", type=int, default=1, help="sphere scenes (with 'spheres'; default 1)")
     parser.add_argument("--cost", choices=("force", "length", "risk"), default="force",
                         help="objective of the initial plan and of every replan (default force); risk: "
-                        "the force plan of least executed CVaR90 under this noise")
+                        "the force plan of least executed CVaR90 under this noise, when its lead over the "
+                        "best nominal plan is sure")
     add_execution_arguments(parser)
     parser.add_argument("--plan", metavar="PLAN.json", help="execute this plan instead of planning "
                         "(a scene file only)")

@@ -81,31 +81,33 @@ def plan_for_risk(scene, planner: str = "rgrrt", time_budget: float = 10.0, seed
     pool = candidates(result)
     t0 = time.perf_counter()
     ranking = []
-    chosen = result.path
+    chosen, lead = result.path, None
     if len(pool) > 1:
         problem = NeedleProblem(scene, "force")
         seeds = np.random.SeedSequence([seed, 1]).generate_state(RANK_RUNS)
         peaks = [executed_peaks(problem, path, u, RISK_LOOP, seeds) for path in pool]
         ranking = [{"max_force": _nominal(path, scene), "cvar": cvar(x, alpha)}
                    for path, x in zip(pool, peaks, strict=True)]
-        chosen = pool[pick(peaks, alpha, np.random.default_rng([seed, 2]))]
+        index, lead = pick(peaks, alpha, np.random.default_rng([seed, 2]))
+        chosen = pool[index]
     stats = {**result.stats, "ranking_time": time.perf_counter() - t0, "ranking": ranking,
-             "ranking_runs": RANK_RUNS if ranking else 0}
+             "ranking_runs": RANK_RUNS if ranking else 0, "ranking_lead": lead}
     return replace(result, objective="risk", path=chosen, stats=stats)
 
 
-def pick(peaks: list[np.ndarray], alpha: float, rng: np.random.Generator) -> int:
-    """Index of the chosen candidate: ``peaks[k]`` holds candidate k's executed peaks on the
+def pick(peaks: list[np.ndarray], alpha: float, rng: np.random.Generator) -> tuple[int, float | None]:
+    """The chosen candidate's index, and the share of resamples in which the least-CVaR one
+    leads (None when that is candidate 0): ``peaks[k]`` holds candidate k's executed peaks on the
     shared run seeds, candidate 0 is the best nominal plan. The candidate of least CVaR_alpha,
     if it is lower than candidate 0's in at least SURE_LEAD of BOOTSTRAP resamples of the runs
     (the same resampled runs for both: the comparison stays paired); else 0."""
     scores = [cvar(x, alpha) for x in peaks]
     best = int(np.argmin(scores))
     if best == 0:
-        return 0
+        return 0, None
     runs = rng.integers(0, peaks[0].size, size=(BOOTSTRAP, peaks[0].size))
-    lead = [cvar(peaks[best][r], alpha) < cvar(peaks[0][r], alpha) for r in runs]
-    return best if np.mean(lead) >= SURE_LEAD else 0
+    lead = float(np.mean([cvar(peaks[best][r], alpha) < cvar(peaks[0][r], alpha) for r in runs]))
+    return (best if lead >= SURE_LEAD else 0), lead
 
 
 def _nominal(path: NeedlePath, scene) -> float:
