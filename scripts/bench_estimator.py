@@ -75,20 +75,17 @@ def execute(problem: NeedleProblem, plan, u: Uncertainty, loop: str, seed: int) 
     streams = run_streams(seed)
     needle = SimulatedNeedle(problem.scene, plan.start_position, plan.start_rotation, u, streams.needle,
                              streams.sensor)
+    local = Loop(LOCAL_REPLAN_EVERY, local=True, estimator="window" if loop == "window" else "filter")
     if loop == "known f":
         ctl = Controller(problem, plan, u, Loop(open_loop=True), streams.replanner)
         ctl.factor = needle.factor
-    elif loop == "factor known":
-        ctl = Controller(problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True, estimator="filter"),
-                         streams.replanner)
-        ctl.filter.assume(plan.start_position, plan.start_rotation, needle.factor, 0.0)
-        ctl.factor = needle.factor
     elif loop == "true state":
-        ctl = TrueStateController(needle, problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True,
-                                                                 estimator="filter"), streams.replanner)
+        ctl = TrueStateController(needle, problem, plan, u, local, streams.replanner)
     else:
-        ctl = Controller(problem, plan, u, Loop(LOCAL_REPLAN_EVERY, local=True, estimator=loop),
-                         streams.replanner)
+        ctl = Controller(problem, plan, u, local, streams.replanner)
+        if loop == "factor known":
+            ctl.filter.assume(plan.start_position, plan.start_rotation, needle.factor, 0.0)
+            ctl.factor = needle.factor
     drive(ctl, needle)
     _, m = outcome(problem, needle.path(), shear=False)
     times = [r.time for r in ctl.replans]

@@ -142,16 +142,15 @@ REFERENCES = {"factor known": ("factor known", False), "held-out runs": ("filter
 the bench's ``--runs`` runs, or held out: twice as many after them (runs 20-59 of 20)."""
 
 
-def reference_medians(folder: Path, scenes: list[int], name: str, runs: int) -> dict[int, float]:
-    """Per scene: the median executed peak of the simulation ``folder``'s plans under the
-    reference ``name`` (``REFERENCES``) with the simulation's run seeds; kept in
-    ``folder/references.json``, which a rerun reads."""
+def reference_medians(folder: Path, sim, scenes: list[int], name: str, runs: int) -> dict[int, float]:
+    """Per scene: the median executed peak of the simulation ``folder``'s plans (its definition
+    ``sim``) under the reference ``name`` (``REFERENCES``) with the simulation's run seeds; kept
+    in ``folder/references.json``, which a rerun reads."""
     loop, held_out = REFERENCES[name]
     indices = range(runs, 3 * runs) if held_out else range(runs)
     cache = folder / "references.json"
     everything = json.loads(cache.read_text()) if cache.exists() else {}
     done = {int(k): v for k, v in everything.get(name, {}).items()}
-    sim, _ = load_simulation(folder)
     u = sim.uncertainty()
     for i in scenes:
         if i in done:
@@ -281,9 +280,11 @@ def main() -> None:
         window_ratios += per_scene_cvar_ratio(g["window"], g["force"])
         for arm in ("risk", "window"):
             limits[arm] += [{"group": name, **x} for x in peak_limits(g[arm])]
+        risk_folder = out / name.replace(" ", "_") / "risk"
+        risk_sim, _ = load_simulation(risk_folder)
         for ref in REFERENCES:
-            got = reference_medians(out / name.replace(" ", "_") / "risk",
-                                    sorted({r["scene"] for r in g["risk"]}), ref, args.runs)
+            got = reference_medians(risk_folder, risk_sim, sorted({r["scene"] for r in g["risk"]}), ref,
+                                    args.runs)
             limits[ref] += [{**x, "peak_median": got[x["scene"]], "within": got[x["scene"]] <= x["limit"]}
                             for x in limits["risk"] if x["group"] == name]
         for arm in ARMS:

@@ -5,7 +5,7 @@ Planning (:func:`plan_for_risk`): Algorithm 1 with the force objective for the t
 last ``CANDIDATES`` solutions within ``SLACK`` of the best nominal bottleneck are each executed
 ``RANK_RUNS`` times under the given noise (closed loop with local correction, the same run seeds
 for every candidate, so the comparison is paired) and the one with the lowest CVaR_alpha of the
-executed peak is the plan, if that lead over the best nominal plan is sure (:func:`chosen`);
+executed peak is the plan, if that lead over the best nominal plan is sure (:func:`pick`);
 otherwise the best nominal plan is. The ranking's time is reported apart (``stats.ranking_time``) and is
 not part of the search budget. Execution: the closed loop corrects locally
 (:mod:`.correction`), every ``defaults.REPLAN_EVERY['local']`` mm (:mod:`.defaults`).
